@@ -1,0 +1,175 @@
+//! Observation layouts (spec section 5), the global state of the critics and
+//! the demand input of the modified critic. Every function writes into a
+//! caller-owned slice and allocates nothing.
+
+use super::plant::PlantState;
+use crate::line::Line;
+use crate::props;
+
+/// Which observation a robot's actor sees.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum ObsLayout {
+    /// Eq. 2: `[g (M), P (M x L one-hot)]`.
+    Paper,
+    /// The paper's plus machine flags, buffers, backlog, own position,
+    /// opportunity windows and time of shift, all scaled to about [-1, 1].
+    Extended,
+}
+
+impl ObsLayout {
+    /// The layout's name as written in policy files and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            ObsLayout::Paper => "paper",
+            ObsLayout::Extended => "extended",
+        }
+    }
+    /// Parse a layout name.
+    pub fn from_name(s: &str) -> Option<ObsLayout> {
+        match s {
+            "paper" => Some(ObsLayout::Paper),
+            "extended" => Some(ObsLayout::Extended),
+            _ => None,
+        }
+    }
+    /// Length of one robot's observation on `line`.
+    pub fn len(self, line: &Line) -> usize {
+        let (m, l) = (line.n_machines(), line.n_products());
+        match self {
+            ObsLayout::Paper => m + m * l,
+            ObsLayout::Extended => 8 * m + 2 * m * l + 1,
+        }
+    }
+}
+
+/// Length of the global state of Eq. 4: `[b ((M-1) x L), theta (M), g (M), P (M x L)]`.
+pub fn state_len(line: &Line) -> usize {
+    let (m, l) = (line.n_machines(), line.n_products());
+    (m - 1) * l + 2 * m + m * l
+}
+
+/// Length of the demand input of the modified critic (one backlog per type).
+pub fn demand_len(line: &Line) -> usize {
+    line.n_products()
+}
+
+/// Scale of the backlog features: one hour of the type's expected demand.
+#[inline]
+fn backlog_scale(line: &Line, l: usize) -> f64 {
+    line.demand.expected(l, 3600.0).max(1.0)
+}
+
+/// Backlog `D_l - Y_l` scaled by an hour of expected demand, clipped to [-3, 3].
+#[inline]
+pub fn scaled_backlog(line: &Line, state: &PlantState<'_>, l: usize) -> f32 {
+    (((state.demand[l] - state.produced[l]) / backlog_scale(line, l)).clamp(-3.0, 3.0)) as f32
+}
+
+fn write_g_p(line: &Line, state: &PlantState<'_>, out: &mut [f32]) -> usize {
+    let (m, l) = (line.n_machines(), line.n_products());
+    for j in 0..m {
+        out[j] = state.machines[j].assigned as f32;
+    }
+    let p = &mut out[m..m + m * l];
+    p.fill(0.0);
+    for j in 0..m {
+        let k = state.machines[j].product;
+        if k >= 0 {
+            p[j * l + k as usize] = 1.0;
+        }
+    }
+    m + m * l
+}
+
+/// Write robot `robot`'s observation in `layout` into `out`
+/// (`out.len() == layout.len(line)`).
+pub fn observe(
+    line: &Line,
+    state: &PlantState<'_>,
+    robot: usize,
+    layout: ObsLayout,
+    out: &mut [f32],
+) {
+    debug_assert_eq!(out.len(), layout.len(line));
+    let mut k = write_g_p(line, state, out);
+    if layout == ObsLayout::Paper {
+        return;
+    }
+    let (m, l) = (line.n_machines(), line.n_products());
+    for j in 0..m {
+        out[k + j] = state.machines[j].up as f32;
+        out[k + m + j] = state.ready(j) as u8 as f32;
+        out[k + 2 * m + j] = state.machines[j].finished as f32;
+        out[k + 3 * m + j] = state.blocked(line, j) as u8 as f32;
+        out[k + 4 * m + j] = state.starved(line, j) as u8 as f32;
+    }
+    k += 5 * m;
+    for b in 0..line.n_buffers() {
+        let cap = line.buffers[b].capacity as f32;
+        for t in 0..l {
+            out[k + b * l + t] = state.buffer_parts[b * l + t] as f32 / cap;
+        }
+    }
+    k += (m - 1) * l;
+    for t in 0..l {
+        out[k + t] = scaled_backlog(line, state, t);
+    }
+    k += l;
+    out[k..k + m].fill(0.0);
+    out[k + state.robot_machine[robot] as usize] = 1.0;
+    k += m;
+    // Opportunity windows, in units of (CT_sc x all buffer slots): [0, 1].
+    let mut ow = [0.0f64; crate::line::MAX_MACHINES];
+    let ow = &mut ow[..m];
+    props::opportunity_windows(line, state, ow);
+    let total_cap: f64 = line
+        .buffers
+        .iter()
+        .map(|b| b.capacity as f64)
+        .sum::<f64>()
+        .max(1.0);
+    let unit = line.ct_sc() * total_cap;
+    for j in 0..m {
+        out[k + j] = (ow[j] / unit) as f32;
+    }
+    k += m;
+    out[k] = (state.time_s / line.horizon_s).min(1.0) as f32;
+    debug_assert_eq!(k + 1, out.len());
+}
+
+/// Write the global state of Eq. 4 into `out` (`state_len(line)`).
+pub fn global_state(line: &Line, state: &PlantState<'_>, out: &mut [f32]) {
+    let (m, l) = (line.n_machines(), line.n_products());
+    let nb = line.n_buffers();
+    for b in 0..nb {
+        let cap = line.buffers[b].capacity as f32;
+        for t in 0..l {
+            out[b * l + t] = state.buffer_parts[b * l + t] as f32 / cap;
+        }
+    }
+    let k = nb * l;
+    for j in 0..m {
+        out[k + j] = state.machines[j].up as f32;
+    }
+    write_g_p(line, state, &mut out[k + m..]);
+}
+
+/// Write the demand input of the modified critic: scaled backlog per type.
+pub fn demand_input(line: &Line, state: &PlantState<'_>, out: &mut [f32]) {
+    for (t, o) in out.iter_mut().enumerate().take(line.n_products()) {
+        *o = scaled_backlog(line, state, t);
+    }
+}
+
+/// Reward of Eq. 6 for an interval whose PPL grew by `d_ppl`, with demand and
+/// production at the interval's end.
+pub fn reward(line: &Line, d_ppl: f64, demand: &[f64], produced: &[f64]) -> f64 {
+    let w = &line.reward;
+    let mut r = -w.ppl * d_ppl;
+    for l in 0..line.n_products() {
+        let gap = demand[l] - produced[l];
+        r -= w.delay[l] * gap.max(0.0);
+        r += w.surfeit[l] * (-gap).max(0.0);
+    }
+    r
+}

@@ -1,0 +1,205 @@
+//! The plant as a gateway knows it: machines, unclaimed buffer contents,
+//! robots, demand and production. The simulator exposes its own state in
+//! exactly these terms, and every observation and mask is derived from it, so
+//! a gateway's answer and the simulator's agree by construction.
+
+use crate::error::{Error, Result};
+use crate::line::{Dest, Line};
+
+/// One machine as seen from outside. `#[repr(C)]`: the C ABI shares it.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct MachineState {
+    /// 1 up, 0 down.
+    pub up: u8,
+    /// 1 while a robot's task on it is in progress (from the decision on).
+    pub assigned: u8,
+    /// 1 when the part on it is done and waits for unloading.
+    pub finished: u8,
+    /// Index of the product type on it, -1 when empty.
+    pub product: i32,
+}
+
+/// A borrowed view of the plant. Buffer arrays count only what no task in
+/// progress has claimed.
+#[derive(Debug, Clone, Copy)]
+pub struct PlantState<'a> {
+    pub time_s: f64,
+    pub machines: &'a [MachineState],
+    /// `(M-1) * L`, `[b * L + l]`: unclaimed parts of type `l` in buffer `b`.
+    pub buffer_parts: &'a [u32],
+    /// `M-1`: unclaimed free slots per buffer.
+    pub buffer_free: &'a [u32],
+    /// Per robot: the machine it stands at (while travelling, the one it left).
+    pub robot_machine: &'a [u32],
+    /// Per robot: 1 while it carries out a task.
+    pub robot_busy: &'a [u8],
+    /// Cumulative demand per type in this shift.
+    pub demand: &'a [f64],
+    /// Cumulative production per type in this shift.
+    pub produced: &'a [f64],
+}
+
+impl PlantState<'_> {
+    /// Check every length, index and value against `line`. A state that
+    /// passes can be observed and masked without further checks.
+    pub fn check(&self, line: &Line) -> Result<()> {
+        let (m, l, nb, n) = (
+            line.n_machines(),
+            line.n_products(),
+            line.n_buffers(),
+            line.n_robots(),
+        );
+        let len = |name: &str, got: usize, want: usize| -> Result<()> {
+            if got != want {
+                Err(Error::arg(
+                    format!("state.{name}"),
+                    format!("length {got}, the line needs {want}"),
+                ))
+            } else {
+                Ok(())
+            }
+        };
+        len("machines", self.machines.len(), m)?;
+        len("buffer_parts", self.buffer_parts.len(), nb * l)?;
+        len("buffer_free", self.buffer_free.len(), nb)?;
+        len("robot_machine", self.robot_machine.len(), n)?;
+        len("robot_busy", self.robot_busy.len(), n)?;
+        len("demand", self.demand.len(), l)?;
+        len("produced", self.produced.len(), l)?;
+        if !self.time_s.is_finite() || self.time_s < 0.0 {
+            return Err(Error::arg(
+                "state.time_s",
+                format!("must be finite and >= 0, got {}", self.time_s),
+            ));
+        }
+        for (j, ms) in self.machines.iter().enumerate() {
+            let p = format!("state.machines[{j}]");
+            if ms.up > 1 || ms.assigned > 1 || ms.finished > 1 {
+                return Err(Error::arg(p, "up, assigned and finished must be 0 or 1"));
+            }
+            if ms.product < -1 || ms.product >= l as i32 {
+                return Err(Error::arg(
+                    format!("{p}.product"),
+                    format!("{} is not -1 or a product index below {l}", ms.product),
+                ));
+            }
+            if ms.product >= 0 && !line.routed(ms.product as usize, j) {
+                return Err(Error::arg(
+                    format!("{p}.product"),
+                    format!("product {} is not routed through machine {j}", ms.product),
+                ));
+            }
+            if ms.finished == 1 && ms.product < 0 {
+                return Err(Error::arg(p, "finished is 1 but the machine is empty"));
+            }
+        }
+        for b in 0..nb {
+            let mut sum: u64 = self.buffer_free[b] as u64;
+            for k in 0..l {
+                let parts = self.buffer_parts[b * l + k];
+                if parts > 0 && !line.routed(k, b + 1) {
+                    return Err(Error::arg(
+                        format!("state.buffer_parts[{}]", b * l + k),
+                        format!(
+                            "buffer {b} cannot hold product {k}: machine {} is not on its route",
+                            b + 1
+                        ),
+                    ));
+                }
+                sum += parts as u64;
+            }
+            if sum > line.buffers[b].capacity as u64 {
+                return Err(Error::arg(
+                    format!("state.buffer_free[{b}]"),
+                    format!(
+                        "parts plus free slots ({sum}) exceed the capacity {}",
+                        line.buffers[b].capacity
+                    ),
+                ));
+            }
+        }
+        for r in 0..n {
+            if self.robot_machine[r] as usize >= m {
+                return Err(Error::arg(
+                    format!("state.robot_machine[{r}]"),
+                    format!("{} is not a machine index below {m}", self.robot_machine[r]),
+                ));
+            }
+            if self.robot_busy[r] > 1 {
+                return Err(Error::arg(
+                    format!("state.robot_busy[{r}]"),
+                    "must be 0 or 1",
+                ));
+            }
+        }
+        for k in 0..l {
+            for (name, v) in [("demand", self.demand[k]), ("produced", self.produced[k])] {
+                if !v.is_finite() || v < 0.0 {
+                    return Err(Error::arg(
+                        format!("state.{name}[{k}]"),
+                        format!("must be finite and >= 0, got {v}"),
+                    ));
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Machine `j` is ready: up, no robot assigned, empty or finished.
+    #[inline]
+    pub fn ready(&self, j: usize) -> bool {
+        let ms = &self.machines[j];
+        ms.up == 1 && ms.assigned == 0 && (ms.product < 0 || ms.finished == 1)
+    }
+
+    /// Machine `j` holds a finished part whose destination has no unclaimed slot.
+    #[inline]
+    pub fn blocked(&self, line: &Line, j: usize) -> bool {
+        let ms = &self.machines[j];
+        ms.finished == 1 && !self.can_unload(line, j)
+    }
+
+    /// The finished part on `j` has somewhere to go.
+    #[inline]
+    pub fn can_unload(&self, line: &Line, j: usize) -> bool {
+        let ms = &self.machines[j];
+        ms.product >= 0
+            && match line.dest(ms.product as usize, j) {
+                Dest::Sink => true,
+                Dest::Buffer(b) => self.buffer_free[b] > 0,
+            }
+    }
+
+    /// Unclaimed parts of type `l` available to load on `j` (unlimited at the first machine).
+    #[inline]
+    pub fn can_load(&self, line: &Line, j: usize, l: usize) -> bool {
+        line.routed(l, j) && (j == 0 || self.buffer_parts[(j - 1) * line.n_products() + l] > 0)
+    }
+
+    /// Machine `j` is empty and its upstream buffer holds no unclaimed part for it.
+    #[inline]
+    pub fn starved(&self, line: &Line, j: usize) -> bool {
+        let ms = &self.machines[j];
+        if ms.product >= 0 || j == 0 {
+            return false;
+        }
+        let l = line.n_products();
+        self.buffer_parts[(j - 1) * l..j * l]
+            .iter()
+            .all(|&x| x == 0)
+    }
+
+    /// Whether some task on machine `j` is feasible now.
+    #[inline]
+    pub fn machine_has_task(&self, line: &Line, j: usize) -> bool {
+        if !self.ready(j) {
+            return false;
+        }
+        if self.machines[j].finished == 1 {
+            self.can_unload(line, j)
+        } else {
+            (0..line.n_products()).any(|l| self.can_load(line, j, l))
+        }
+    }
+}

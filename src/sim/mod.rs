@@ -1,0 +1,847 @@
+//! The discrete-event simulator of spec sections 1-4.
+//!
+//! Time runs from event to event (a processing, unloading or loading end, a
+//! failure or repair, a robot's arrival, an order, the end of the shift) and
+//! stops at every decision epoch: whenever an idle robot has a feasible task
+//! other than wait. The robots to decide are [`Sim::pending`]; each is given
+//! an action with [`Sim::act`] in robot order, every action checked against
+//! the state the robots before it left; [`Sim::advance`] then runs to the
+//! next epoch and returns the reward of Eq. 6 for the interval.
+//!
+//! ```
+//! use std::sync::Arc;
+//! let line = Arc::new(fmsched::config::load_line("examples/lines/paper-case-study.yaml").unwrap());
+//! let mut sim = fmsched::Sim::new(line.clone(), 7);
+//! let mut mask = vec![false; line.n_actions()];
+//! while !sim.done() {
+//!     for k in 0..sim.pending().len() {
+//!         let r = sim.pending()[k] as usize;
+//!         sim.action_mask(r, &mut mask);
+//!         let a = mask.iter().position(|&ok| ok).unwrap(); // first feasible
+//!         sim.act(r, a).unwrap();
+//!     }
+//!     sim.advance();
+//! }
+//! assert!(sim.metrics().produced.iter().sum::<f64>() > 0.0);
+//! ```
+//!
+//! Memory is fixed when the simulator is made: nothing in `act` or `advance`
+//! allocates, whatever the horizon.
+
+mod metrics;
+pub mod rng;
+
+pub use metrics::{EpisodeMetrics, MachineTimes, RobotTimes};
+
+use crate::config::schema::DemandProcess;
+use crate::env::{self, Action, MachineState, ObsLayout, PlantState};
+use crate::error::{Error, Result};
+use crate::line::{Dest, Line};
+use rng::Stream;
+use std::sync::Arc;
+
+const INF: f64 = f64::INFINITY;
+
+/// What a machine is doing.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Op {
+    /// Nothing: empty, or holding a finished part.
+    Idle,
+    /// A robot is on its way to serve it.
+    AwaitRobot,
+    Unloading,
+    Loading,
+    Processing,
+}
+
+impl Op {
+    #[inline]
+    fn timed(self) -> bool {
+        matches!(self, Op::Unloading | Op::Loading | Op::Processing)
+    }
+}
+
+/// How a machine spends time, for the metrics (spec 2).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum MachineStatus {
+    /// Processing, or being loaded or unloaded, while up.
+    Busy = 0,
+    Down = 1,
+    /// Up, empty, and no unclaimed part for it upstream.
+    Starved = 2,
+    /// Up, holding a finished part whose destination buffer is full.
+    Blocked = 3,
+    /// Up, could work, but no robot has arrived yet.
+    Waiting = 4,
+}
+
+/// The result of [`Sim::advance`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Step {
+    /// Simulation time at the new epoch (or the horizon), seconds.
+    pub time_s: f64,
+    /// Reward of Eq. 6 for the interval since the previous epoch.
+    pub reward: f64,
+    /// The shift has ended.
+    pub done: bool,
+}
+
+#[derive(Debug, Clone, Copy)]
+enum Event {
+    OpEnd(usize),
+    Toggle(usize),
+    Arrive(usize),
+    Order,
+    Horizon,
+}
+
+/// One episode of a line. Cheap to [`reset`](Sim::reset); not `Sync` in use
+/// (one thread at a time), but `Send`.
+#[derive(Debug, Clone)]
+pub struct Sim {
+    line: Arc<Line>,
+    seed: u64,
+    t: f64,
+    done: bool,
+    // Machines (plant-state layout).
+    ms: Vec<MachineState>,
+    op: Vec<Op>,
+    op_end: Vec<f64>,
+    op_left: Vec<f64>,
+    toggle_at: Vec<f64>,
+    fail_rng: Vec<Stream>,
+    task_robot: Vec<u32>,
+    task_load: Vec<i32>,
+    ready_since: Vec<f64>,
+    was_ready: Vec<bool>,
+    // Buffers: unclaimed parts, physical parts, unclaimed free slots.
+    buf_parts: Vec<u32>,
+    buf_phys: Vec<u32>,
+    buf_free: Vec<u32>,
+    // Robots.
+    robot_machine: Vec<u32>,
+    robot_busy: Vec<u8>,
+    robot_task: Vec<u32>,
+    travel_end: Vec<f64>,
+    // Demand and production.
+    demand: Vec<f64>,
+    produced: Vec<f64>,
+    released: Vec<f64>,
+    demand_rng: Stream,
+    next_order: f64,
+    next_order_type: usize,
+    next_det: Vec<f64>,
+    // Statistics.
+    status: Vec<MachineStatus>,
+    time_in: Vec<[f64; 5]>,
+    robot_busy_s: Vec<f64>,
+    robot_travel_s: Vec<f64>,
+    d_sc: f64,
+    d_sc_at_epoch: f64,
+    total_reward: f64,
+    decisions: u64,
+    events: u64,
+    // The epoch.
+    pending: Vec<u32>,
+    acted: Vec<bool>,
+}
+
+impl Sim {
+    /// A simulator of `line` for the episode `seed`, run to its first epoch.
+    pub fn new(line: Arc<Line>, seed: u64) -> Sim {
+        let (m, n_l, nb, n) = (
+            line.n_machines(),
+            line.n_products(),
+            line.n_buffers(),
+            line.n_robots(),
+        );
+        let mut sim = Sim {
+            seed,
+            t: 0.0,
+            done: false,
+            ms: vec![MachineState::default(); m],
+            op: vec![Op::Idle; m],
+            op_end: vec![INF; m],
+            op_left: vec![0.0; m],
+            toggle_at: vec![INF; m],
+            fail_rng: (0..m)
+                .map(|j| Stream::new(seed, rng::machine_stream(j)))
+                .collect(),
+            task_robot: vec![0; m],
+            task_load: vec![-1; m],
+            ready_since: vec![0.0; m],
+            was_ready: vec![false; m],
+            buf_parts: vec![0; nb * n_l],
+            buf_phys: vec![0; nb * n_l],
+            buf_free: vec![0; nb],
+            robot_machine: vec![0; n],
+            robot_busy: vec![0; n],
+            robot_task: vec![0; n],
+            travel_end: vec![INF; n],
+            demand: vec![0.0; n_l],
+            produced: vec![0.0; n_l],
+            released: vec![0.0; n_l],
+            demand_rng: Stream::new(seed, rng::DEMAND_STREAM),
+            next_order: INF,
+            next_order_type: 0,
+            next_det: vec![INF; n_l],
+            status: vec![MachineStatus::Starved; m],
+            time_in: vec![[0.0; 5]; m],
+            robot_busy_s: vec![0.0; n],
+            robot_travel_s: vec![0.0; n],
+            d_sc: 0.0,
+            d_sc_at_epoch: 0.0,
+            total_reward: 0.0,
+            decisions: 0,
+            events: 0,
+            pending: Vec::with_capacity(n),
+            acted: vec![false; n],
+            line,
+        };
+        sim.reset(seed);
+        sim
+    }
+
+    /// Start a new episode with `seed`, reusing all memory.
+    pub fn reset(&mut self, seed: u64) {
+        let line = self.line.clone();
+        let n_l = line.n_products();
+        self.seed = seed;
+        self.t = 0.0;
+        self.done = false;
+        for j in 0..line.n_machines() {
+            self.ms[j] = MachineState {
+                up: 1,
+                assigned: 0,
+                finished: 0,
+                product: -1,
+            };
+            self.op[j] = Op::Idle;
+            self.op_end[j] = INF;
+            self.op_left[j] = 0.0;
+            self.fail_rng[j] = Stream::new(seed, rng::machine_stream(j));
+            self.toggle_at[j] = match line.machines[j].mtbf_s {
+                Some(mtbf) => self.fail_rng[j].exponential(mtbf),
+                None => INF,
+            };
+            self.task_load[j] = -1;
+            self.ready_since[j] = 0.0;
+            self.was_ready[j] = false;
+            self.time_in[j] = [0.0; 5];
+        }
+        for b in 0..line.n_buffers() {
+            let mut sum = 0;
+            for l in 0..n_l {
+                let x = line.buffers[b].initial[l];
+                self.buf_parts[b * n_l + l] = x;
+                self.buf_phys[b * n_l + l] = x;
+                sum += x;
+            }
+            self.buf_free[b] = line.buffers[b].capacity - sum;
+        }
+        for r in 0..line.n_robots() {
+            self.robot_machine[r] = line.robot_start[r] as u32;
+            self.robot_busy[r] = 0;
+            self.travel_end[r] = INF;
+            self.robot_busy_s[r] = 0.0;
+            self.robot_travel_s[r] = 0.0;
+            self.acted[r] = false;
+        }
+        self.demand.fill(0.0);
+        self.produced.fill(0.0);
+        self.released.fill(0.0);
+        self.demand_rng = Stream::new(seed, rng::DEMAND_STREAM);
+        match line.demand.process {
+            DemandProcess::Poisson => {
+                self.next_det.fill(INF);
+                self.schedule_order();
+            }
+            DemandProcess::Deterministic => {
+                self.next_order = INF;
+                for l in 0..n_l {
+                    let rate = line.demand.rate_per_h * line.demand.mix[l];
+                    self.next_det[l] = if rate > 0.0 { 3600.0 / rate } else { INF };
+                }
+            }
+        }
+        self.d_sc = 0.0;
+        self.d_sc_at_epoch = 0.0;
+        self.total_reward = 0.0;
+        self.decisions = 0;
+        self.events = 0;
+        self.pending.clear();
+        self.refresh();
+        while !self.done && !self.epoch_ready() {
+            self.step_time();
+        }
+        self.open_epoch();
+    }
+
+    fn schedule_order(&mut self) {
+        let mean = 3600.0 / self.line.demand.rate_per_h;
+        self.next_order = self.t + self.demand_rng.exponential(mean);
+        self.next_order_type = self.demand_rng.categorical(&self.line.demand.mix);
+    }
+
+    // ----- queries -----
+
+    /// The line being simulated.
+    pub fn line(&self) -> &Arc<Line> {
+        &self.line
+    }
+    /// The episode's seed.
+    pub fn seed(&self) -> u64 {
+        self.seed
+    }
+    /// Simulation time, seconds since the shift began.
+    pub fn time_s(&self) -> f64 {
+        self.t
+    }
+    /// Whether the shift has ended.
+    pub fn done(&self) -> bool {
+        self.done
+    }
+    /// Robots to decide at this epoch, in robot order (empty when done).
+    pub fn pending(&self) -> &[u32] {
+        &self.pending
+    }
+    /// Whether `robot` is pending and has not acted yet in this epoch.
+    pub fn awaits(&self, robot: usize) -> bool {
+        robot < self.acted.len() && !self.acted[robot] && self.pending.contains(&(robot as u32))
+    }
+    /// When machine `j` last became ready (spec 2), seconds.
+    pub fn ready_since(&self, j: usize) -> f64 {
+        self.ready_since[j]
+    }
+    /// Parts of type `l` in the line: released from the source, not yet out.
+    pub fn wip(&self, l: usize) -> f64 {
+        self.released[l] - self.produced[l]
+    }
+    /// Cumulative PPL (Eq. 7) so far.
+    pub fn ppl(&self) -> f64 {
+        self.d_sc / self.line.ppl_unit_s()
+    }
+    /// How machine `j` spends the current moment.
+    pub fn machine_status(&self, j: usize) -> MachineStatus {
+        self.status[j]
+    }
+    /// Decisions asked so far in this episode (one per robot per epoch).
+    pub fn decisions(&self) -> u64 {
+        self.decisions
+    }
+    /// Sum of the rewards returned by [`advance`](Sim::advance) so far.
+    pub fn total_reward(&self) -> f64 {
+        self.total_reward
+    }
+
+    /// The plant in the terms a gateway uses; borrowed until the sim changes.
+    pub fn plant_state(&self) -> PlantState<'_> {
+        PlantState {
+            time_s: self.t,
+            machines: &self.ms,
+            buffer_parts: &self.buf_parts,
+            buffer_free: &self.buf_free,
+            robot_machine: &self.robot_machine,
+            robot_busy: &self.robot_busy,
+            demand: &self.demand,
+            produced: &self.produced,
+        }
+    }
+
+    /// Physical parts in buffer `b` (claimed ones included), per type.
+    pub fn buffer_contents(&self, b: usize) -> &[u32] {
+        let n_l = self.line.n_products();
+        &self.buf_phys[b * n_l..(b + 1) * n_l]
+    }
+
+    /// Write `robot`'s observation in `layout` into `out`.
+    pub fn observe(&self, robot: usize, layout: ObsLayout, out: &mut [f32]) {
+        env::observe(&self.line, &self.plant_state(), robot, layout, out)
+    }
+    /// Write the global state (Eq. 4) into `out`.
+    pub fn global_state(&self, out: &mut [f32]) {
+        env::global_state(&self.line, &self.plant_state(), out)
+    }
+    /// Write the demand input of the modified critic into `out`.
+    pub fn demand_input(&self, out: &mut [f32]) {
+        env::demand_input(&self.line, &self.plant_state(), out)
+    }
+    /// Write `robot`'s action mask into `out` (length `A`). A robot that is
+    /// not pending, or has acted in this epoch, may only wait.
+    pub fn action_mask(&self, robot: usize, out: &mut [bool]) {
+        env::action_mask(&self.line, &self.plant_state(), robot, out);
+        if !self.awaits(robot) {
+            out.fill(false);
+            out[self.line.n_actions() - 1] = true;
+        }
+    }
+
+    // ----- acting -----
+
+    /// Apply `action` for `robot` (strict): an infeasible action is an error
+    /// and changes nothing.
+    pub fn act(&mut self, robot: usize, action: usize) -> Result<()> {
+        let n = self.line.n_robots();
+        if robot >= n {
+            return Err(Error::arg(
+                "robot",
+                format!("{robot} is not a robot index below {n}"),
+            ));
+        }
+        let a = Action::decode(&self.line, action).ok_or_else(|| {
+            Error::arg(
+                "action",
+                format!(
+                    "{action} is not an action index below {}",
+                    self.line.n_actions()
+                ),
+            )
+        })?;
+        if self.done {
+            return Err(Error::Infeasible {
+                robot,
+                action,
+                reason: "the shift has ended".into(),
+            });
+        }
+        if !self.awaits(robot) {
+            return Err(Error::Infeasible {
+                robot,
+                action,
+                reason: if self.acted[robot] {
+                    "the robot has already acted in this epoch".into()
+                } else {
+                    "the robot is not waiting for a decision".into()
+                },
+            });
+        }
+        if let Some(reason) = env::infeasibility(&self.line, &self.plant_state(), robot, a) {
+            return Err(Error::Infeasible {
+                robot,
+                action,
+                reason: reason.into(),
+            });
+        }
+        self.apply(robot, a);
+        Ok(())
+    }
+
+    /// Apply `action` for `robot`, turning an infeasible one into a wait (the
+    /// training rule). Returns the action actually applied.
+    pub fn act_or_wait(&mut self, robot: usize, action: usize) -> usize {
+        let wait = self.line.n_actions() - 1;
+        if robot >= self.line.n_robots() || self.done || !self.awaits(robot) {
+            return wait;
+        }
+        match Action::decode(&self.line, action) {
+            Some(a) if env::infeasibility(&self.line, &self.plant_state(), robot, a).is_none() => {
+                self.apply(robot, a);
+                action
+            }
+            _ => {
+                self.apply(robot, Action::Wait);
+                wait
+            }
+        }
+    }
+
+    fn apply(&mut self, robot: usize, a: Action) {
+        self.acted[robot] = true;
+        self.decisions += 1;
+        let (j, load) = match a {
+            Action::Wait => return,
+            Action::Task { machine, load } => (machine, load),
+        };
+        let line = self.line.clone();
+        let n_l = line.n_products();
+        self.ms[j].assigned = 1;
+        self.task_robot[j] = robot as u32;
+        self.task_load[j] = load.map_or(-1, |l| l as i32);
+        if self.ms[j].finished == 1 {
+            if let Dest::Buffer(b) = line.dest(self.ms[j].product as usize, j) {
+                self.buf_free[b] -= 1;
+            }
+        }
+        if let Some(l) = load {
+            if j == 0 {
+                self.released[l] += 1.0;
+            } else {
+                self.buf_parts[(j - 1) * n_l + l] -= 1;
+            }
+        }
+        self.robot_busy[robot] = 1;
+        self.robot_task[robot] = j as u32;
+        let dist =
+            (self.robot_machine[robot] as i64 - j as i64).unsigned_abs() as f64 * line.travel_s;
+        if dist > 0.0 {
+            self.op[j] = Op::AwaitRobot;
+            self.travel_end[robot] = self.t + dist;
+        } else {
+            self.begin_service(j);
+        }
+        self.refresh();
+    }
+
+    // ----- time -----
+
+    /// Run to the next decision epoch or the end of the shift. Robots of this
+    /// epoch that have not acted wait. Always lets at least one event happen.
+    pub fn advance(&mut self) -> Step {
+        if self.done {
+            return Step {
+                time_s: self.t,
+                reward: 0.0,
+                done: true,
+            };
+        }
+        loop {
+            self.step_time();
+            if self.done || self.epoch_ready() {
+                break;
+            }
+        }
+        let d_ppl = (self.d_sc - self.d_sc_at_epoch) / self.line.ppl_unit_s();
+        self.d_sc_at_epoch = self.d_sc;
+        let reward = env::reward(&self.line, d_ppl, &self.demand, &self.produced);
+        self.total_reward += reward;
+        self.open_epoch();
+        Step {
+            time_s: self.t,
+            reward,
+            done: self.done,
+        }
+    }
+
+    fn open_epoch(&mut self) {
+        self.pending.clear();
+        self.acted.fill(false);
+        if self.done {
+            return;
+        }
+        for r in 0..self.line.n_robots() {
+            if self.robot_busy[r] == 0 {
+                self.pending.push(r as u32);
+            }
+        }
+    }
+
+    fn epoch_ready(&self) -> bool {
+        if self.robot_busy.iter().all(|&b| b == 1) {
+            return false;
+        }
+        let ps = self.plant_state();
+        (0..self.line.n_machines()).any(|j| ps.machine_has_task(&self.line, j))
+    }
+
+    fn next_event(&self) -> (f64, Event) {
+        let mut best = (self.line.horizon_s, Event::Horizon);
+        // Earliest wins; on ties the first scanned, and the horizon last.
+        let mut consider = |t: f64, e: Event| {
+            if t < best.0 || (t == best.0 && matches!(best.1, Event::Horizon)) {
+                best = (t, e);
+            }
+        };
+        for j in 0..self.op_end.len() {
+            consider(self.op_end[j], Event::OpEnd(j));
+            consider(self.toggle_at[j], Event::Toggle(j));
+        }
+        for r in 0..self.travel_end.len() {
+            consider(self.travel_end[r], Event::Arrive(r));
+        }
+        consider(self.next_order, Event::Order);
+        for l in 0..self.next_det.len() {
+            consider(self.next_det[l], Event::Order);
+        }
+        best
+    }
+
+    /// Let every event at the next event time happen.
+    fn step_time(&mut self) {
+        let (t_next, _) = self.next_event();
+        self.accrue(t_next - self.t);
+        self.t = t_next;
+        loop {
+            let (t, e) = self.next_event();
+            if t > self.t {
+                break;
+            }
+            self.events += 1;
+            self.handle(e);
+            if self.done {
+                break;
+            }
+        }
+        self.refresh();
+    }
+
+    fn accrue(&mut self, dt: f64) {
+        if dt <= 0.0 {
+            return;
+        }
+        for j in 0..self.status.len() {
+            self.time_in[j][self.status[j] as usize] += dt;
+        }
+        if self.status[self.line.bottleneck] != MachineStatus::Busy {
+            self.d_sc += dt;
+        }
+        for r in 0..self.robot_busy.len() {
+            if self.robot_busy[r] == 1 {
+                self.robot_busy_s[r] += dt;
+                if self.travel_end[r] < INF {
+                    self.robot_travel_s[r] += dt;
+                }
+            }
+        }
+    }
+
+    /// Recompute each machine's status and ready time after a change.
+    fn refresh(&mut self) {
+        let line = self.line.clone();
+        for j in 0..line.n_machines() {
+            let ps = self.plant_state();
+            let status = if self.ms[j].up == 0 {
+                MachineStatus::Down
+            } else if self.op[j].timed() {
+                MachineStatus::Busy
+            } else if self.op[j] == Op::AwaitRobot {
+                MachineStatus::Waiting
+            } else if ps.blocked(&line, j) {
+                MachineStatus::Blocked
+            } else if ps.starved(&line, j) {
+                MachineStatus::Starved
+            } else {
+                MachineStatus::Waiting
+            };
+            let ready = ps.ready(j);
+            if ready && !self.was_ready[j] {
+                self.ready_since[j] = self.t;
+            }
+            self.was_ready[j] = ready;
+            self.status[j] = status;
+        }
+    }
+
+    fn handle(&mut self, e: Event) {
+        match e {
+            Event::Horizon => {
+                self.done = true;
+            }
+            Event::OpEnd(j) => self.op_end_at(j),
+            Event::Toggle(j) => self.toggle(j),
+            Event::Arrive(r) => {
+                self.travel_end[r] = INF;
+                let j = self.robot_task[r] as usize;
+                self.robot_machine[r] = j as u32;
+                self.begin_service(j);
+            }
+            Event::Order => self.order(),
+        }
+    }
+
+    fn order(&mut self) {
+        let line = &self.line;
+        match line.demand.process {
+            DemandProcess::Poisson => {
+                self.demand[self.next_order_type] += 1.0;
+                self.schedule_order();
+            }
+            DemandProcess::Deterministic => {
+                // The earliest type due now (lowest index on ties).
+                let mut l = 0;
+                for k in 1..self.next_det.len() {
+                    if self.next_det[k] < self.next_det[l] {
+                        l = k;
+                    }
+                }
+                self.demand[l] += 1.0;
+                let rate = line.demand.rate_per_h * line.demand.mix[l];
+                self.next_det[l] = (self.demand[l] + 1.0) * 3600.0 / rate;
+            }
+        }
+    }
+
+    fn toggle(&mut self, j: usize) {
+        let mc = &self.line.machines[j];
+        if self.ms[j].up == 1 {
+            self.ms[j].up = 0;
+            if self.op[j].timed() {
+                self.op_left[j] = self.op_end[j] - self.t;
+                self.op_end[j] = INF;
+            }
+            self.toggle_at[j] = self.t + self.fail_rng[j].exponential(mc.mttr_s);
+        } else {
+            self.ms[j].up = 1;
+            if self.op[j].timed() {
+                self.op_end[j] = self.t + self.op_left[j];
+            }
+            let mtbf = mc.mtbf_s.unwrap_or(INF);
+            self.toggle_at[j] = self.t + self.fail_rng[j].exponential(mtbf);
+        }
+    }
+
+    fn start_op(&mut self, j: usize, op: Op, duration: f64) {
+        self.op[j] = op;
+        if self.ms[j].up == 1 {
+            self.op_end[j] = self.t + duration;
+        } else {
+            self.op_left[j] = duration;
+            self.op_end[j] = INF;
+        }
+    }
+
+    /// The robot is at machine `j`: unload if needed, else load.
+    fn begin_service(&mut self, j: usize) {
+        if self.ms[j].finished == 1 {
+            let d = self.line.machines[j].unload_s;
+            self.start_op(j, Op::Unloading, d);
+        } else {
+            self.start_load(j);
+        }
+    }
+
+    fn start_load(&mut self, j: usize) {
+        let l = self.task_load[j];
+        debug_assert!(l >= 0);
+        let n_l = self.line.n_products();
+        if j > 0 {
+            self.buf_phys[(j - 1) * n_l + l as usize] -= 1;
+            // The part leaves the buffer: its slot frees up.
+            self.buf_free[j - 1] += 1;
+        }
+        self.ms[j].product = l;
+        self.ms[j].finished = 0;
+        let d = self.line.machines[j].load_s;
+        self.start_op(j, Op::Loading, d);
+    }
+
+    fn finish_task(&mut self, j: usize) {
+        let r = self.task_robot[j] as usize;
+        self.robot_busy[r] = 0;
+        self.ms[j].assigned = 0;
+        self.task_load[j] = -1;
+    }
+
+    fn op_end_at(&mut self, j: usize) {
+        self.op_end[j] = INF;
+        match self.op[j] {
+            Op::Processing => {
+                self.ms[j].finished = 1;
+                self.op[j] = Op::Idle;
+            }
+            Op::Unloading => {
+                let l = self.ms[j].product as usize;
+                match self.line.dest(l, j) {
+                    Dest::Buffer(b) => {
+                        let n_l = self.line.n_products();
+                        self.buf_phys[b * n_l + l] += 1;
+                        self.buf_parts[b * n_l + l] += 1;
+                    }
+                    Dest::Sink => self.produced[l] += 1.0,
+                }
+                self.ms[j].product = -1;
+                self.ms[j].finished = 0;
+                self.op[j] = Op::Idle;
+                if self.task_load[j] >= 0 {
+                    self.start_load(j);
+                } else {
+                    self.finish_task(j);
+                }
+            }
+            Op::Loading => {
+                let l = self.ms[j].product as usize;
+                let d = self.line.machines[j].processing_s[l];
+                self.finish_task(j);
+                self.start_op(j, Op::Processing, d);
+            }
+            Op::Idle | Op::AwaitRobot => {}
+        }
+    }
+
+    /// Check the simulator's invariants; `Err` names the first one broken.
+    /// Used by the property tests; cheap enough to call after every step.
+    pub fn check_invariants(&self) -> std::result::Result<(), String> {
+        let line = &self.line;
+        let (m, n_l) = (line.n_machines(), line.n_products());
+        for b in 0..line.n_buffers() {
+            let phys: u32 = self.buf_phys[b * n_l..(b + 1) * n_l].iter().sum();
+            let claimed_out: u32 = (0..n_l)
+                .map(|l| self.buf_phys[b * n_l + l] - self.buf_parts[b * n_l + l])
+                .sum();
+            let _ = claimed_out;
+            // Incoming claims: machines assigned with a finished part headed to b.
+            let incoming = (0..m)
+                .filter(|&j| {
+                    self.ms[j].assigned == 1
+                        && self.ms[j].finished == 1
+                        && line.dest(self.ms[j].product as usize, j) == Dest::Buffer(b)
+                })
+                .count() as u32;
+            if phys + incoming + self.buf_free[b] != line.buffers[b].capacity {
+                return Err(format!(
+                    "buffer {b}: {phys} parts + {incoming} incoming + {} free != capacity {}",
+                    self.buf_free[b], line.buffers[b].capacity
+                ));
+            }
+            for l in 0..n_l {
+                if self.buf_parts[b * n_l + l] > self.buf_phys[b * n_l + l] {
+                    return Err(format!(
+                        "buffer {b} type {l}: more unclaimed than physical parts"
+                    ));
+                }
+                if self.buf_phys[b * n_l + l] > 0 && !line.routed(l, b + 1) {
+                    return Err(format!(
+                        "buffer {b} holds type {l}, not routed to machine {}",
+                        b + 1
+                    ));
+                }
+            }
+        }
+        for j in 0..m {
+            if self.ms[j].up == 0 && self.op_end[j] < INF {
+                return Err(format!("machine {j} is down but its operation is running"));
+            }
+            let robots_here = (0..line.n_robots())
+                .filter(|&r| self.robot_busy[r] == 1 && self.robot_task[r] as usize == j)
+                .count();
+            if robots_here != self.ms[j].assigned as usize {
+                return Err(format!(
+                    "machine {j}: {robots_here} robots on it, assigned = {}",
+                    self.ms[j].assigned
+                ));
+            }
+            if self.ms[j].product >= 0 && !line.routed(self.ms[j].product as usize, j) {
+                return Err(format!(
+                    "machine {j} holds type {}, not routed through it",
+                    self.ms[j].product
+                ));
+            }
+        }
+        // Conservation: released + initial = produced + in buffers + on machines
+        // (claimed parts still count where they physically are).
+        for l in 0..n_l {
+            let initial: u32 = line.buffers.iter().map(|b| b.initial[l]).sum();
+            let in_bufs: u32 = (0..line.n_buffers())
+                .map(|b| self.buf_phys[b * n_l + l])
+                .sum();
+            let on_machines = self.ms.iter().filter(|s| s.product == l as i32).count();
+            // A part claimed from the source but not yet loaded is in neither.
+            let from_source_pending = (0..m)
+                .filter(|&j| {
+                    j == 0
+                        && self.ms[0].assigned == 1
+                        && self.task_load[0] == l as i32
+                        && (self.op[0] == Op::AwaitRobot || self.op[0] == Op::Unloading)
+                })
+                .count();
+            let lhs = self.released[l] + initial as f64;
+            let rhs =
+                self.produced[l] + in_bufs as f64 + on_machines as f64 + from_source_pending as f64;
+            if lhs != rhs {
+                return Err(format!(
+                    "type {l}: {lhs} released+initial != {rhs} produced+in line"
+                ));
+            }
+        }
+        Ok(())
+    }
+}
