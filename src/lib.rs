@@ -15,6 +15,9 @@ pub mod config;
 pub mod env;
 pub mod error;
 pub mod eval;
+pub mod ffi;
+#[cfg(feature = "train")]
+pub mod learn;
 pub mod line;
 pub mod policy;
 pub mod props;

@@ -1,0 +1,281 @@
+//! Hyper-parameters: the paper's values where it gives them, documented
+//! choices elsewhere (see `docs/learning.md`), overridable from the line
+//! YAML's `training:` section and from the command line.
+
+use crate::error::{Error, Result};
+use crate::line::Line;
+use serde_json::Value;
+
+/// Hyper-parameters of a training run. Every field can be set from the line
+/// YAML's `training:` map under the same name.
+#[derive(Debug, Clone, PartialEq)]
+pub struct HyperParams {
+    /// Widths of the hidden layers of every network (paper: two of 64).
+    pub hidden: Vec<usize>,
+    /// Width of the modified critic's parallel demand layer.
+    pub demand_hidden: usize,
+    /// Discount per decision epoch (paper: 0.95).
+    pub gamma: f64,
+    /// Actor learning rate (paper: 0.0005); also the DQN network's.
+    pub actor_lr: f64,
+    /// Critic learning rate (paper: 0.001).
+    pub critic_lr: f64,
+    /// Soft-update rate of the target networks.
+    pub tau: f64,
+    /// Minibatch size (decision epochs per batch).
+    pub batch: usize,
+    /// Replay capacity, decision epochs.
+    pub replay: usize,
+    /// Decision epochs between two gradient updates.
+    pub update_every: usize,
+    /// Epochs stored before the first update; until then behaviour is uniform
+    /// over the feasible tasks.
+    pub warmup: usize,
+    /// Probability of a uniform feasible task instead of the policy's, at the
+    /// first episode; decays linearly to `eps_end`.
+    pub eps_start: f64,
+    pub eps_end: f64,
+    /// Episodes over which epsilon decays.
+    pub eps_episodes: usize,
+    /// Temperature of the Gumbel-softmax.
+    pub gumbel_temp: f64,
+    /// Rewards are multiplied by this before learning (Eq. 6 backlog terms
+    /// are large).
+    pub reward_scale: f64,
+    /// Global gradient-norm clip per network (0 = none).
+    pub grad_clip: f64,
+    /// Penalty on the squared actor logits (keeps them finite).
+    pub actor_reg: f64,
+    /// Episodes between checkpoints (the last episode is always saved).
+    pub checkpoint_every: usize,
+}
+
+impl Default for HyperParams {
+    fn default() -> Self {
+        HyperParams {
+            hidden: vec![64, 64],
+            demand_hidden: 64,
+            gamma: 0.95,
+            actor_lr: 5e-4,
+            critic_lr: 1e-3,
+            tau: 0.01,
+            batch: 128,
+            replay: 50_000,
+            update_every: 4,
+            warmup: 2_000,
+            eps_start: 0.3,
+            eps_end: 0.02,
+            eps_episodes: 30,
+            gumbel_temp: 1.0,
+            reward_scale: 0.01,
+            grad_clip: 1.0,
+            actor_reg: 1e-3,
+            checkpoint_every: 1,
+        }
+    }
+}
+
+/// Every key [`HyperParams::set`] accepts.
+pub const KEYS: [&str; 18] = [
+    "hidden",
+    "demand_hidden",
+    "gamma",
+    "actor_lr",
+    "critic_lr",
+    "tau",
+    "batch",
+    "replay",
+    "update_every",
+    "warmup",
+    "eps_start",
+    "eps_end",
+    "eps_episodes",
+    "gumbel_temp",
+    "reward_scale",
+    "grad_clip",
+    "actor_reg",
+    "checkpoint_every",
+];
+
+fn bad(name: &str, message: impl Into<String>) -> Error {
+    Error::InvalidArgument {
+        name: name.to_string(),
+        message: message.into(),
+    }
+}
+
+fn as_f64(name: &str, v: &Value) -> Result<f64> {
+    v.as_f64()
+        .filter(|x| x.is_finite())
+        .ok_or_else(|| bad(name, format!("expected a number, found {v}")))
+}
+
+fn as_usize(name: &str, v: &Value) -> Result<usize> {
+    v.as_u64()
+        .map(|x| x as usize)
+        .ok_or_else(|| bad(name, format!("expected a non-negative integer, found {v}")))
+}
+
+impl HyperParams {
+    /// The defaults with the line's `training:` section applied. An unknown
+    /// key or a bad value is an error naming `training.<key>`.
+    pub fn from_line(line: &Line) -> Result<HyperParams> {
+        let mut h = HyperParams::default();
+        if let Some(map) = &line.training {
+            for (k, v) in map {
+                h.set(&format!("training.{k}"), k, v)?;
+            }
+        }
+        h.validate("training")?;
+        Ok(h)
+    }
+
+    /// Set one parameter by name; `label` names it in errors (for example
+    /// `training.tau` or `--tau`).
+    pub fn set(&mut self, label: &str, key: &str, v: &Value) -> Result<()> {
+        match key {
+            "hidden" => {
+                let arr = v.as_array().ok_or_else(|| {
+                    bad(label, format!("expected a list of layer widths, found {v}"))
+                })?;
+                let mut w = Vec::with_capacity(arr.len());
+                for x in arr {
+                    w.push(as_usize(label, x)?);
+                }
+                self.hidden = w;
+            }
+            "demand_hidden" => self.demand_hidden = as_usize(label, v)?,
+            "gamma" => self.gamma = as_f64(label, v)?,
+            "actor_lr" => self.actor_lr = as_f64(label, v)?,
+            "critic_lr" => self.critic_lr = as_f64(label, v)?,
+            "tau" => self.tau = as_f64(label, v)?,
+            "batch" => self.batch = as_usize(label, v)?,
+            "replay" => self.replay = as_usize(label, v)?,
+            "update_every" => self.update_every = as_usize(label, v)?,
+            "warmup" => self.warmup = as_usize(label, v)?,
+            "eps_start" => self.eps_start = as_f64(label, v)?,
+            "eps_end" => self.eps_end = as_f64(label, v)?,
+            "eps_episodes" => self.eps_episodes = as_usize(label, v)?,
+            "gumbel_temp" => self.gumbel_temp = as_f64(label, v)?,
+            "reward_scale" => self.reward_scale = as_f64(label, v)?,
+            "grad_clip" => self.grad_clip = as_f64(label, v)?,
+            "actor_reg" => self.actor_reg = as_f64(label, v)?,
+            "checkpoint_every" => self.checkpoint_every = as_usize(label, v)?,
+            _ => {
+                return Err(bad(
+                    label,
+                    format!("unknown training parameter; known: {}", KEYS.join(", ")),
+                ))
+            }
+        }
+        Ok(())
+    }
+
+    /// Check every value's range; `prefix` (e.g. `training`) names the fields.
+    pub fn validate(&self, prefix: &str) -> Result<()> {
+        let f = |k: &str| format!("{prefix}.{k}");
+        if self.hidden.is_empty() || self.hidden.iter().any(|&w| w == 0 || w > 4096) {
+            return Err(bad(
+                &f("hidden"),
+                format!(
+                    "{:?}: need at least one hidden layer, widths in 1..=4096",
+                    self.hidden
+                ),
+            ));
+        }
+        if self.demand_hidden == 0 || self.demand_hidden > 4096 {
+            return Err(bad(&f("demand_hidden"), "must be in 1..=4096"));
+        }
+        let unit = |k: &str, x: f64, lo_open: bool| -> Result<()> {
+            let ok = if lo_open {
+                x > 0.0 && x <= 1.0
+            } else {
+                (0.0..=1.0).contains(&x)
+            };
+            if ok {
+                Ok(())
+            } else {
+                Err(bad(
+                    &f(k),
+                    format!("{x} is outside {}0, 1]", if lo_open { "(" } else { "[" }),
+                ))
+            }
+        };
+        unit("gamma", self.gamma, false)?;
+        unit("tau", self.tau, true)?;
+        unit("eps_start", self.eps_start, false)?;
+        unit("eps_end", self.eps_end, false)?;
+        for (k, x) in [
+            ("actor_lr", self.actor_lr),
+            ("critic_lr", self.critic_lr),
+            ("gumbel_temp", self.gumbel_temp),
+            ("reward_scale", self.reward_scale),
+        ] {
+            if !(x > 0.0 && x.is_finite()) {
+                return Err(bad(&f(k), format!("{x} must be positive")));
+            }
+        }
+        for (k, x) in [("grad_clip", self.grad_clip), ("actor_reg", self.actor_reg)] {
+            if !(x >= 0.0 && x.is_finite()) {
+                return Err(bad(&f(k), format!("{x} must be zero or positive")));
+            }
+        }
+        for (k, x) in [
+            ("batch", self.batch),
+            ("update_every", self.update_every),
+            ("checkpoint_every", self.checkpoint_every),
+        ] {
+            if x == 0 {
+                return Err(bad(&f(k), "must be at least 1"));
+            }
+        }
+        if self.replay < self.batch + 1 {
+            return Err(bad(
+                &f("replay"),
+                format!("{} must exceed the batch size {}", self.replay, self.batch),
+            ));
+        }
+        Ok(())
+    }
+
+    /// Epsilon at 0-based episode `e`.
+    pub fn epsilon(&self, e: usize) -> f64 {
+        if self.eps_episodes == 0 || e >= self.eps_episodes {
+            return self.eps_end;
+        }
+        let f = e as f64 / self.eps_episodes as f64;
+        self.eps_start + (self.eps_end - self.eps_start) * f
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_are_valid_and_epsilon_decays() {
+        let h = HyperParams::default();
+        h.validate("training").unwrap();
+        assert_eq!(h.epsilon(0), h.eps_start);
+        assert!(h.epsilon(h.eps_episodes / 2) < h.eps_start);
+        assert_eq!(h.epsilon(h.eps_episodes + 5), h.eps_end);
+    }
+
+    #[test]
+    fn unknown_key_and_bad_value_name_the_field() {
+        let mut h = HyperParams::default();
+        let e = h
+            .set("training.taux", "taux", &Value::from(0.1))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("training.taux"), "{e}");
+        let e = h
+            .set("training.batch", "batch", &Value::from(-3))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("training.batch"), "{e}");
+        h.set("training.tau", "tau", &Value::from(2.0)).unwrap();
+        let e = h.validate("training").unwrap_err().to_string();
+        assert!(e.contains("training.tau"), "{e}");
+    }
+}

@@ -1,0 +1,118 @@
+//! Learning (feature `train`): the paper's modified MADDPG and its baselines
+//! (MADDPG, DDPG, DQN) on candle, CPU only, deterministic for a seed.
+//!
+//! [`train`] runs episodes of the simulator, stores transitions in a replay,
+//! updates the networks, and writes `policy.safetensors` (the actors, read by
+//! [`crate::policy::neural`]), `checkpoint.safetensors` (everything needed to
+//! resume), `curve.csv` and `curve.png` into an output directory, every file
+//! atomically. See `docs/learning.md` for the algorithms and the defaults.
+
+mod hyper;
+
+pub use hyper::HyperParams;
+
+use crate::env::ObsLayout;
+use crate::error::{Error, Result};
+use crate::line::Line;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+/// The learning algorithms.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Algo {
+    /// The paper's: per-robot actors, centralised critics with a parallel
+    /// first layer for the demand input (Fig. 4).
+    ModifiedMaddpg,
+    /// MADDPG: the same without the parallel layer (demand is part of the input).
+    Maddpg,
+    /// One agent whose actor has one masked head per robot; critic `Q(s, a)`.
+    Ddpg,
+    /// One Q network for whichever robot is asked (robot one-hot + observation),
+    /// double-DQN targets.
+    Dqn,
+}
+
+impl Algo {
+    /// Every algorithm, in the order reports list them.
+    pub const ALL: [Algo; 4] = [Algo::ModifiedMaddpg, Algo::Maddpg, Algo::Ddpg, Algo::Dqn];
+
+    /// The algorithm's command-line name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Algo::ModifiedMaddpg => "modified-maddpg",
+            Algo::Maddpg => "maddpg",
+            Algo::Ddpg => "ddpg",
+            Algo::Dqn => "dqn",
+        }
+    }
+
+    /// Parse an algorithm name.
+    pub fn from_name(s: &str) -> Option<Algo> {
+        Algo::ALL.into_iter().find(|a| a.name() == s)
+    }
+}
+
+/// What a training run does.
+#[derive(Debug, Clone)]
+pub struct TrainOptions {
+    pub algo: Algo,
+    /// Total episodes of the run (a resumed run counts the ones already done).
+    pub episodes: usize,
+    /// Seed of every random stream of the run (weights, exploration, replay
+    /// sampling, and the episodes' seeds).
+    pub seed: u64,
+    /// Observation layout of the actors.
+    pub obs: ObsLayout,
+    /// Start from the policy in this directory (transfer learning).
+    pub init: Option<PathBuf>,
+    /// Continue the run whose checkpoint is in the output directory.
+    pub resume: bool,
+    pub hyper: HyperParams,
+}
+
+/// What [`train`] reports after every episode.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EpisodeReport {
+    /// 1-based episode number.
+    pub episode: usize,
+    pub episodes: usize,
+    /// Sum of the episode's rewards (Eq. 6, unscaled).
+    pub reward: f64,
+    pub satisfaction: f64,
+    /// Production per product type.
+    pub produced: Vec<f64>,
+    /// Gradient updates so far in the run.
+    pub updates: u64,
+    /// Gradient updates per second during this episode.
+    pub updates_per_s: f64,
+    /// Wall seconds of the run so far.
+    pub wall_s: f64,
+}
+
+/// The result of a finished run.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrainSummary {
+    pub episodes_done: usize,
+    pub policy_path: PathBuf,
+    pub checkpoint_path: PathBuf,
+    pub curve_csv: PathBuf,
+    pub curve_png: PathBuf,
+    /// Tensors copied from `--init` (empty without it).
+    pub transferred: Vec<String>,
+    /// Gradient updates of the whole run.
+    pub updates: u64,
+}
+
+/// Train, writing `out_dir/{policy.safetensors, checkpoint.safetensors,
+/// curve.csv, curve.png}` atomically. `progress` is called after every
+/// episode; returning false cancels: the files are saved first, then
+/// `Err(Error::Cancelled)` is returned.
+pub fn train(
+    line: &Arc<Line>,
+    opts: &TrainOptions,
+    out_dir: &Path,
+    progress: &mut dyn FnMut(&EpisodeReport) -> bool,
+) -> Result<TrainSummary> {
+    let _ = (line, opts, out_dir, progress);
+    Err(Error::Train("training is being implemented".into()))
+}
