@@ -84,8 +84,10 @@ impl Sim {
         } else {
             1.0
         };
-        let machines = self
-            .time_in
+        let time_in: Vec<[f64; 5]> = (0..self.line.n_machines())
+            .map(|j| self.time_in_status(j))
+            .collect();
+        let machines = time_in
             .iter()
             .map(|t| MachineTimes {
                 busy: frac(t[MachineStatus::Busy as usize]),

@@ -133,10 +133,15 @@ pub struct Sim {
     next_det: Vec<f64>,
     // Statistics.
     status: Vec<MachineStatus>,
+    status_since: Vec<f64>,
+    any_task: bool,
     time_in: Vec<[f64; 5]>,
     robot_busy_s: Vec<f64>,
     robot_travel_s: Vec<f64>,
+    robot_busy_since: Vec<f64>,
+    robot_travel_since: Vec<f64>,
     d_sc: f64,
+    ppl_unit_s: f64,
     d_sc_at_epoch: f64,
     total_reward: f64,
     decisions: u64,
@@ -186,10 +191,15 @@ impl Sim {
             next_order_type: 0,
             next_det: vec![INF; n_l],
             status: vec![MachineStatus::Starved; m],
+            status_since: vec![0.0; m],
+            any_task: false,
             time_in: vec![[0.0; 5]; m],
             robot_busy_s: vec![0.0; n],
             robot_travel_s: vec![0.0; n],
+            robot_busy_since: vec![0.0; n],
+            robot_travel_since: vec![0.0; n],
             d_sc: 0.0,
+            ppl_unit_s: line.ppl_unit_s(),
             d_sc_at_epoch: 0.0,
             total_reward: 0.0,
             decisions: 0,
@@ -228,6 +238,7 @@ impl Sim {
             self.ready_since[j] = 0.0;
             self.was_ready[j] = false;
             self.time_in[j] = [0.0; 5];
+            self.status_since[j] = 0.0;
         }
         for b in 0..line.n_buffers() {
             let mut sum = 0;
@@ -271,9 +282,7 @@ impl Sim {
         self.events = 0;
         self.pending.clear();
         self.refresh();
-        while !self.done && !self.epoch_ready() {
-            self.step_time();
-        }
+        self.run_events(false);
         self.open_epoch();
     }
 
@@ -319,7 +328,37 @@ impl Sim {
     }
     /// Cumulative PPL (Eq. 7) so far.
     pub fn ppl(&self) -> f64 {
-        self.d_sc / self.line.ppl_unit_s()
+        self.d_sc_now() / self.ppl_unit_s
+    }
+
+    /// `D_sc` so far: time the bottleneck stood still while it could work.
+    fn d_sc_now(&self) -> f64 {
+        let sc = self.line.bottleneck;
+        if self.status[sc] == MachineStatus::Busy {
+            self.d_sc
+        } else {
+            self.d_sc + (self.t - self.status_since[sc])
+        }
+    }
+
+    /// Seconds machine `j` has spent in each [`MachineStatus`] so far.
+    pub fn time_in_status(&self, j: usize) -> [f64; 5] {
+        let mut t = self.time_in[j];
+        t[self.status[j] as usize] += self.t - self.status_since[j];
+        t
+    }
+
+    /// Seconds robot `r` has spent on tasks, and travelling, so far.
+    pub fn robot_times(&self, r: usize) -> (f64, f64) {
+        let mut busy = self.robot_busy_s[r];
+        let mut travel = self.robot_travel_s[r];
+        if self.robot_busy[r] == 1 {
+            busy += self.t - self.robot_busy_since[r];
+            if self.travel_end[r] < INF {
+                travel += self.t - self.robot_travel_since[r];
+            }
+        }
+        (busy, travel)
     }
     /// How machine `j` spends the current moment.
     pub fn machine_status(&self, j: usize) -> MachineStatus {
@@ -470,12 +509,14 @@ impl Sim {
             }
         }
         self.robot_busy[robot] = 1;
+        self.robot_busy_since[robot] = self.t;
         self.robot_task[robot] = j as u32;
         let dist =
             (self.robot_machine[robot] as i64 - j as i64).unsigned_abs() as f64 * line.travel_s;
         if dist > 0.0 {
             self.op[j] = Op::AwaitRobot;
             self.travel_end[robot] = self.t + dist;
+            self.robot_travel_since[robot] = self.t;
         } else {
             self.begin_service(j);
         }
@@ -494,14 +535,10 @@ impl Sim {
                 done: true,
             };
         }
-        loop {
-            self.step_time();
-            if self.done || self.epoch_ready() {
-                break;
-            }
-        }
-        let d_ppl = (self.d_sc - self.d_sc_at_epoch) / self.line.ppl_unit_s();
-        self.d_sc_at_epoch = self.d_sc;
+        self.run_events(true);
+        let d_sc = self.d_sc_now();
+        let d_ppl = (d_sc - self.d_sc_at_epoch) / self.ppl_unit_s;
+        self.d_sc_at_epoch = d_sc;
         let reward = env::reward(&self.line, d_ppl, &self.demand, &self.produced);
         self.total_reward += reward;
         self.open_epoch();
@@ -509,6 +546,33 @@ impl Sim {
             time_s: self.t,
             reward,
             done: self.done,
+        }
+    }
+
+    /// Let events happen until the state, after every event at the current
+    /// time, is a decision epoch, or the shift ends. With `at_least_one`,
+    /// the current state does not count (the robots have just been asked).
+    fn run_events(&mut self, at_least_one: bool) {
+        let mut progressed = !at_least_one;
+        loop {
+            let (t, e) = self.next_event();
+            if t > self.t {
+                if progressed {
+                    // Every event at self.t has happened: is this an epoch?
+                    self.refresh();
+                    if self.epoch_ready() {
+                        return;
+                    }
+                }
+                self.t = t;
+            }
+            self.events += 1;
+            self.handle(e);
+            progressed = true;
+            if self.done {
+                self.refresh();
+                return;
+            }
         }
     }
 
@@ -526,99 +590,97 @@ impl Sim {
     }
 
     fn epoch_ready(&self) -> bool {
-        if self.robot_busy.iter().all(|&b| b == 1) {
-            return false;
-        }
-        let ps = self.plant_state();
-        (0..self.line.n_machines()).any(|j| ps.machine_has_task(&self.line, j))
+        self.any_task && self.robot_busy.contains(&0)
     }
 
+    /// The next event. Simultaneous events happen in this order: operation
+    /// ends (by machine), failures and repairs (by machine), robot arrivals
+    /// (by robot), orders; the end of the shift last.
     fn next_event(&self) -> (f64, Event) {
+        #[inline]
+        fn argmin(v: &[f64]) -> (f64, usize) {
+            let (mut best, mut k) = (INF, 0);
+            for (i, &t) in v.iter().enumerate() {
+                if t < best {
+                    best = t;
+                    k = i;
+                }
+            }
+            (best, k)
+        }
         let mut best = (self.line.horizon_s, Event::Horizon);
-        // Earliest wins; on ties the first scanned, and the horizon last.
         let mut consider = |t: f64, e: Event| {
             if t < best.0 || (t == best.0 && matches!(best.1, Event::Horizon)) {
                 best = (t, e);
             }
         };
-        for j in 0..self.op_end.len() {
-            consider(self.op_end[j], Event::OpEnd(j));
-            consider(self.toggle_at[j], Event::Toggle(j));
-        }
-        for r in 0..self.travel_end.len() {
-            consider(self.travel_end[r], Event::Arrive(r));
-        }
-        consider(self.next_order, Event::Order);
-        for l in 0..self.next_det.len() {
-            consider(self.next_det[l], Event::Order);
+        let (t, j) = argmin(&self.op_end);
+        consider(t, Event::OpEnd(j));
+        let (t, j) = argmin(&self.toggle_at);
+        consider(t, Event::Toggle(j));
+        let (t, r) = argmin(&self.travel_end);
+        consider(t, Event::Arrive(r));
+        match self.line.demand.process {
+            DemandProcess::Poisson => consider(self.next_order, Event::Order),
+            DemandProcess::Deterministic => consider(argmin(&self.next_det).0, Event::Order),
         }
         best
     }
 
-    /// Let every event at the next event time happen.
-    fn step_time(&mut self) {
-        let (t_next, _) = self.next_event();
-        self.accrue(t_next - self.t);
-        self.t = t_next;
-        loop {
-            let (t, e) = self.next_event();
-            if t > self.t {
-                break;
-            }
-            self.events += 1;
-            self.handle(e);
-            if self.done {
-                break;
-            }
-        }
-        self.refresh();
-    }
-
-    fn accrue(&mut self, dt: f64) {
-        if dt <= 0.0 {
-            return;
-        }
-        for j in 0..self.status.len() {
-            self.time_in[j][self.status[j] as usize] += dt;
-        }
-        if self.status[self.line.bottleneck] != MachineStatus::Busy {
-            self.d_sc += dt;
-        }
-        for r in 0..self.robot_busy.len() {
-            if self.robot_busy[r] == 1 {
-                self.robot_busy_s[r] += dt;
-                if self.travel_end[r] < INF {
-                    self.robot_travel_s[r] += dt;
-                }
-            }
-        }
-    }
-
-    /// Recompute each machine's status and ready time after a change.
+    /// Recompute each machine's status, ready time and whether any task is
+    /// feasible, after a change.
     fn refresh(&mut self) {
-        let line = self.line.clone();
+        let line = &*self.line;
+        let ps = PlantState {
+            time_s: self.t,
+            machines: &self.ms,
+            buffer_parts: &self.buf_parts,
+            buffer_free: &self.buf_free,
+            robot_machine: &self.robot_machine,
+            robot_busy: &self.robot_busy,
+            demand: &self.demand,
+            produced: &self.produced,
+        };
+        let mut any_task = false;
         for j in 0..line.n_machines() {
-            let ps = self.plant_state();
-            let status = if self.ms[j].up == 0 {
+            let ms = &self.ms[j];
+            let status = if ms.up == 0 {
                 MachineStatus::Down
             } else if self.op[j].timed() {
                 MachineStatus::Busy
             } else if self.op[j] == Op::AwaitRobot {
                 MachineStatus::Waiting
-            } else if ps.blocked(&line, j) {
-                MachineStatus::Blocked
-            } else if ps.starved(&line, j) {
+            } else if ms.finished == 1 {
+                if ps.can_unload(line, j) {
+                    MachineStatus::Waiting
+                } else {
+                    MachineStatus::Blocked
+                }
+            } else if ps.starved(line, j) {
                 MachineStatus::Starved
             } else {
                 MachineStatus::Waiting
             };
-            let ready = ps.ready(j);
+            // Ready: up, unassigned, empty or finished.
+            let ready = ms.up == 1 && ms.assigned == 0 && (ms.product < 0 || ms.finished == 1);
             if ready && !self.was_ready[j] {
                 self.ready_since[j] = self.t;
             }
             self.was_ready[j] = ready;
-            self.status[j] = status;
+            // A ready machine has a task unless it is blocked or starved.
+            any_task |= ready && status == MachineStatus::Waiting;
+            let old = self.status[j];
+            if status != old {
+                let dt = self.t - self.status_since[j];
+                self.time_in[j][old as usize] += dt;
+                if j == line.bottleneck && old != MachineStatus::Busy {
+                    self.d_sc += dt;
+                }
+                self.status_since[j] = self.t;
+                self.status[j] = status;
+            }
         }
+        self.any_task = any_task;
     }
 
     fn handle(&mut self, e: Event) {
@@ -630,6 +692,7 @@ impl Sim {
             Event::Toggle(j) => self.toggle(j),
             Event::Arrive(r) => {
                 self.travel_end[r] = INF;
+                self.robot_travel_s[r] += self.t - self.robot_travel_since[r];
                 let j = self.robot_task[r] as usize;
                 self.robot_machine[r] = j as u32;
                 self.begin_service(j);
@@ -717,6 +780,7 @@ impl Sim {
     fn finish_task(&mut self, j: usize) {
         let r = self.task_robot[j] as usize;
         self.robot_busy[r] = 0;
+        self.robot_busy_s[r] += self.t - self.robot_busy_since[r];
         self.ms[j].assigned = 0;
         self.task_load[j] = -1;
     }
