@@ -1,0 +1,184 @@
+//! The plain-Rust multilayer perceptron: Linear layers with ReLU between
+//! them, weights stored transposed (`[in][out]`) so that one layer is a sum
+//! of scaled weight rows (axpy form), which the compiler vectorises and which
+//! skips the many zero inputs (one-hot features, ReLU outputs) for free.
+
+/// One Linear layer, `y = W x + b`, with `W` kept transposed.
+#[derive(Debug, Clone)]
+pub(crate) struct Layer {
+    pub(crate) n_in: usize,
+    pub(crate) n_out: usize,
+    /// `wt[i * n_out + o] = W[o][i]`.
+    wt: Vec<f32>,
+    bias: Vec<f32>,
+}
+
+impl Layer {
+    /// Build from a weight in the PyTorch/candle layout `[out, in]`
+    /// (row-major) and a bias `[out]`. Lengths are the caller's to check.
+    pub(crate) fn from_out_in(n_out: usize, n_in: usize, weight: &[f32], bias: Vec<f32>) -> Layer {
+        debug_assert_eq!(weight.len(), n_out * n_in);
+        debug_assert_eq!(bias.len(), n_out);
+        let mut wt = vec![0.0f32; n_in * n_out];
+        for o in 0..n_out {
+            for i in 0..n_in {
+                wt[i * n_out + o] = weight[o * n_in + i];
+            }
+        }
+        Layer {
+            n_in,
+            n_out,
+            wt,
+            bias,
+        }
+    }
+
+    /// `y = W x + b` (`x.len() == n_in`, `y.len() == n_out`).
+    #[inline]
+    fn apply(&self, x: &[f32], y: &mut [f32]) {
+        y.copy_from_slice(&self.bias);
+        for (row, &xi) in self.wt.chunks_exact(self.n_out).zip(x) {
+            if xi == 0.0 {
+                continue;
+            }
+            for (yo, &w) in y.iter_mut().zip(row) {
+                *yo += xi * w;
+            }
+        }
+    }
+}
+
+#[inline]
+fn relu(v: &mut [f32]) {
+    for x in v {
+        *x = x.max(0.0);
+    }
+}
+
+/// A chain of layers whose widths have been checked to chain.
+#[derive(Debug, Clone)]
+pub(crate) struct Mlp {
+    pub(crate) layers: Vec<Layer>,
+    /// The widest hidden layer (0 with a single layer).
+    pub(crate) max_hidden: usize,
+}
+
+impl Mlp {
+    pub(crate) fn new(layers: Vec<Layer>) -> Mlp {
+        let n = layers.len();
+        let max_hidden = layers[..n.saturating_sub(1)]
+            .iter()
+            .map(|l| l.n_out)
+            .max()
+            .unwrap_or(0);
+        Mlp { layers, max_hidden }
+    }
+
+    #[cfg(test)]
+    fn n_out(&self) -> usize {
+        self.layers[self.layers.len() - 1].n_out
+    }
+
+    /// Scratch floats [`forward`](Mlp::forward) needs.
+    pub(crate) fn scratch_len(&self) -> usize {
+        2 * self.max_hidden
+    }
+
+    /// Forward pass of `input` into `out` (`n_out`), ReLU between layers and
+    /// none after the last. `tmp` holds at least `scratch_len()` floats.
+    /// Allocates nothing.
+    pub(crate) fn forward(&self, input: &[f32], out: &mut [f32], tmp: &mut [f32]) {
+        let n = self.layers.len();
+        if n == 1 {
+            self.layers[0].apply(input, out);
+            return;
+        }
+        let (a, b) = tmp[..2 * self.max_hidden].split_at_mut(self.max_hidden);
+        let first = &self.layers[0];
+        first.apply(input, &mut a[..first.n_out]);
+        relu(&mut a[..first.n_out]);
+        // After layer i (0-based) the activation is in `a` for even i, `b` for odd.
+        for i in 1..n - 1 {
+            let layer = &self.layers[i];
+            if i % 2 == 1 {
+                layer.apply(&a[..layer.n_in], &mut b[..layer.n_out]);
+                relu(&mut b[..layer.n_out]);
+            } else {
+                layer.apply(&b[..layer.n_in], &mut a[..layer.n_out]);
+                relu(&mut a[..layer.n_out]);
+            }
+        }
+        let last = &self.layers[n - 1];
+        let x = if (n - 2) % 2 == 0 {
+            &a[..last.n_in]
+        } else {
+            &b[..last.n_in]
+        };
+        last.apply(x, out);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The textbook matrix-vector product, for comparison.
+    fn naive(weights: &[(usize, usize, Vec<f32>, Vec<f32>)], x: &[f32]) -> Vec<f32> {
+        let mut v = x.to_vec();
+        for (k, (o, i, w, b)) in weights.iter().enumerate() {
+            let mut y = vec![0.0f32; *o];
+            for r in 0..*o {
+                let mut s = b[r];
+                for c in 0..*i {
+                    s += w[r * i + c] * v[c];
+                }
+                y[r] = if k + 1 < weights.len() { s.max(0.0) } else { s };
+            }
+            v = y;
+        }
+        v
+    }
+
+    fn case(sizes: &[usize]) {
+        let mut weights = Vec::new();
+        let mut t = 0.37f32;
+        let mut next = || {
+            t = (t * 7.31 + 0.113).fract();
+            t - 0.5
+        };
+        for w in sizes.windows(2) {
+            let (i, o) = (w[0], w[1]);
+            let wt: Vec<f32> = (0..o * i).map(|_| next()).collect();
+            let b: Vec<f32> = (0..o).map(|_| next()).collect();
+            weights.push((o, i, wt, b));
+        }
+        let mlp = Mlp::new(
+            weights
+                .iter()
+                .map(|(o, i, w, b)| Layer::from_out_in(*o, *i, w, b.clone()))
+                .collect(),
+        );
+        let x: Vec<f32> = (0..sizes[0])
+            .map(|k| if k % 3 == 0 { 0.0 } else { next() })
+            .collect();
+        let want = naive(&weights, &x);
+        let mut out = vec![0.0f32; mlp.n_out()];
+        let mut tmp = vec![0.0f32; mlp.scratch_len()];
+        mlp.forward(&x, &mut out, &mut tmp);
+        for (a, b) in out.iter().zip(&want) {
+            assert!(
+                (a - b).abs() <= 1e-5 * (1.0 + b.abs()),
+                "{out:?} vs {want:?}"
+            );
+        }
+    }
+
+    #[test]
+    fn forward_matches_the_naive_product_for_every_depth() {
+        case(&[5, 3]);
+        case(&[5, 7, 3]);
+        case(&[20, 64, 64, 12]);
+        case(&[9, 4, 11, 6, 2]);
+        case(&[3, 8, 2, 8, 2, 5]);
+    }
+}
