@@ -1,11 +1,25 @@
 //! Running episodes: one at a time, or many in parallel over seeds with the
-//! same result for any number of threads.
+//! same result for any number of threads; and the statistics of a batch of
+//! episodes ([`Summary`]).
+//!
+//! # Confidence intervals
+//!
+//! Every `*_ci95` figure is the half-width of a two-sided 95% confidence
+//! interval for the mean over episodes, from Student's t distribution:
+//! `t(0.975, n - 1) * sd / sqrt(n)` with `sd` the sample standard deviation
+//! (divisor `n - 1`). The quantile is exact (to 3 decimals) from a table for
+//! `n - 1 <= 30` and from the Cornish-Fisher expansion beyond (error below
+//! 1e-4). With a single episode there is no interval: the half-width is
+//! `None` (`null` in JSON).
 
 use crate::error::Result;
 use crate::line::Line;
 use crate::policy::Policy;
 use crate::sim::{EpisodeMetrics, Sim};
+use serde::Serialize;
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Arc;
+use std::time::Instant;
 
 /// Run one episode of `sim` (reset to `seed`) under `policy`; strict: an
 /// infeasible action from the policy is an error.
@@ -30,6 +44,16 @@ pub fn run_episode(
     Ok(())
 }
 
+/// Where the time of a batch of episodes went, summed over threads (CPU
+/// seconds, not wall time).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
+pub struct RunTimes {
+    /// Seconds in [`run_episode`]: the simulation and the policy's decisions.
+    pub episodes_s: f64,
+    /// Seconds in [`Sim::metrics`], almost all of it the upper-bound LP.
+    pub metrics_s: f64,
+}
+
 /// Episodes `seed, seed+1, ...` of `line` under policies made by `make`, over
 /// `threads` threads. Results come back in seed order, identical for any
 /// thread count. `progress` is called after each episode (from any thread).
@@ -45,43 +69,461 @@ where
     P: Policy,
     F: Fn() -> Result<P> + Sync,
 {
+    run_episodes_timed(line, make, episodes, seed, threads, progress).map(|(m, _)| m)
+}
+
+/// [`run_episodes`], also returning where the time went.
+pub fn run_episodes_timed<P, F>(
+    line: &Arc<Line>,
+    make: F,
+    episodes: usize,
+    seed: u64,
+    threads: usize,
+    progress: &(dyn Fn() + Sync),
+) -> Result<(Vec<EpisodeMetrics>, RunTimes)>
+where
+    P: Policy,
+    F: Fn() -> Result<P> + Sync,
+{
     let threads = threads.clamp(1, episodes.max(1));
-    let next = std::sync::atomic::AtomicUsize::new(0);
-    let mut out: Vec<Option<EpisodeMetrics>> = vec![None; episodes];
-    let results = std::thread::scope(|s| {
+    let next = AtomicUsize::new(0);
+    // Once one thread fails the others stop taking episodes.
+    let failed = std::sync::atomic::AtomicBool::new(false);
+    type Mine = (Vec<(usize, EpisodeMetrics)>, RunTimes);
+    let results: Vec<std::thread::Result<Result<Mine>>> = std::thread::scope(|s| {
         let handles: Vec<_> = (0..threads)
             .map(|_| {
-                s.spawn(|| -> Result<Vec<(usize, EpisodeMetrics)>> {
-                    let mut policy = make()?;
-                    let mut sim = Sim::new(line.clone(), seed);
-                    let mut mask = Vec::new();
-                    let mut mine = Vec::new();
-                    loop {
-                        let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                        if i >= episodes {
-                            break;
+                s.spawn(|| -> Result<Mine> {
+                    let run = || -> Result<Mine> {
+                        let mut policy = make()?;
+                        let mut sim = Sim::new(line.clone(), seed);
+                        let mut mask = Vec::new();
+                        let mut mine = Vec::new();
+                        let mut times = RunTimes::default();
+                        loop {
+                            if failed.load(Ordering::Relaxed) {
+                                break;
+                            }
+                            let i = next.fetch_add(1, Ordering::Relaxed);
+                            if i >= episodes {
+                                break;
+                            }
+                            let s = seed.wrapping_add(i as u64);
+                            let t0 = Instant::now();
+                            run_episode(&mut sim, &mut policy, s, &mut mask)?;
+                            let t1 = Instant::now();
+                            mine.push((i, sim.metrics()));
+                            times.episodes_s += (t1 - t0).as_secs_f64();
+                            times.metrics_s += t1.elapsed().as_secs_f64();
+                            progress();
                         }
-                        let s = seed.wrapping_add(i as u64);
-                        run_episode(&mut sim, &mut policy, s, &mut mask)?;
-                        mine.push((i, sim.metrics()));
-                        progress();
+                        Ok((mine, times))
+                    };
+                    let r = run();
+                    if r.is_err() {
+                        failed.store(true, Ordering::Relaxed);
                     }
-                    Ok(mine)
+                    r
                 })
             })
             .collect();
-        handles
-            .into_iter()
-            .map(|h| h.join().expect("episode thread panicked"))
-            .collect::<Vec<_>>()
+        handles.into_iter().map(|h| h.join()).collect()
     });
+    let mut out: Vec<Option<EpisodeMetrics>> = vec![None; episodes];
+    let mut times = RunTimes::default();
+    let mut first_err = None;
     for r in results {
-        for (i, m) in r? {
-            out[i] = Some(m);
+        match r {
+            Ok(Ok((mine, t))) => {
+                times.episodes_s += t.episodes_s;
+                times.metrics_s += t.metrics_s;
+                for (i, m) in mine {
+                    out[i] = Some(m);
+                }
+            }
+            Ok(Err(e)) => {
+                first_err.get_or_insert(e);
+            }
+            // A panic in a policy or the simulator is a bug; pass it on
+            // rather than hide it.
+            Err(p) => std::panic::resume_unwind(p),
         }
     }
-    Ok(out
-        .into_iter()
-        .map(|m| m.expect("every episode ran"))
-        .collect())
+    if let Some(e) = first_err {
+        return Err(e);
+    }
+    let out: Option<Vec<EpisodeMetrics>> = out.into_iter().collect();
+    match out {
+        Some(out) => Ok((out, times)),
+        None => Err(crate::error::Error::arg(
+            "episodes",
+            "an episode did not run (internal error)",
+        )),
+    }
+}
+
+/// Quantile `t(0.975, df)` of Student's t distribution: two-sided 95%.
+pub fn t975(df: usize) -> f64 {
+    // Exact values to 3 decimals for df = 1..=30.
+    const TABLE: [f64; 30] = [
+        12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160,
+        2.145, 2.131, 2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056,
+        2.052, 2.048, 2.045, 2.042,
+    ];
+    match df {
+        0 => f64::NAN,
+        1..=30 => TABLE[df - 1],
+        _ => {
+            // Cornish-Fisher expansion of t around the normal quantile.
+            let z: f64 = 1.959_963_984_540_054;
+            let n = df as f64;
+            let (z3, z5, z7, z9) = (z.powi(3), z.powi(5), z.powi(7), z.powi(9));
+            z + (z3 + z) / (4.0 * n)
+                + (5.0 * z5 + 16.0 * z3 + 3.0 * z) / (96.0 * n * n)
+                + (3.0 * z7 + 19.0 * z5 + 17.0 * z3 - 15.0 * z) / (384.0 * n.powi(3))
+                + (79.0 * z9 + 776.0 * z7 + 1482.0 * z5 - 1920.0 * z3 - 945.0 * z)
+                    / (92160.0 * n.powi(4))
+        }
+    }
+}
+
+/// Mean, sample standard deviation and 95% confidence half-width of a
+/// metric over episodes.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Stat {
+    pub mean: f64,
+    /// Sample standard deviation (divisor `n - 1`); 0 for one value.
+    pub sd: f64,
+    /// Half-width of the Student-t 95% interval; `None` for fewer than 2 values.
+    pub ci95: Option<f64>,
+    /// Number of values (episodes where the metric was defined).
+    pub n: usize,
+}
+
+impl Stat {
+    /// Statistics of the finite values of `xs` (a failed bound LP gives NaN;
+    /// such episodes are left out and `n` says how many remained).
+    pub fn of(xs: impl IntoIterator<Item = f64>) -> Stat {
+        let v: Vec<f64> = xs.into_iter().filter(|x| x.is_finite()).collect();
+        let n = v.len();
+        if n == 0 {
+            return Stat {
+                mean: f64::NAN,
+                sd: f64::NAN,
+                ci95: None,
+                n,
+            };
+        }
+        let mean = v.iter().sum::<f64>() / n as f64;
+        if n == 1 {
+            return Stat {
+                mean,
+                sd: 0.0,
+                ci95: None,
+                n,
+            };
+        }
+        let ss: f64 = v.iter().map(|x| (x - mean) * (x - mean)).sum();
+        let sd = (ss / (n - 1) as f64).sqrt();
+        Stat {
+            mean,
+            sd,
+            ci95: Some(t975(n - 1) * sd / (n as f64).sqrt()),
+            n,
+        }
+    }
+}
+
+/// Mean fractions of time of one machine over the episodes (they sum to 1).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct MachineSummary {
+    pub name: String,
+    pub busy: f64,
+    pub down: f64,
+    pub starved: f64,
+    pub blocked: f64,
+    pub waiting: f64,
+    /// Mean downtime per episode, seconds.
+    pub downtime_s: f64,
+}
+
+/// Mean fractions of time of one robot over the episodes.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RobotSummary {
+    pub busy: f64,
+    pub travel: f64,
+}
+
+/// Statistics of a batch of episodes of one line under one policy. Its JSON
+/// form is what `fmsched simulate --json` prints: plain means at the top
+/// level (`produced`, `satisfaction`, ...), the 95% half-widths beside them
+/// (`*_ci95`), and the full [`Stat`]s under `stats`.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Summary {
+    /// The line's name.
+    pub line: String,
+    /// The line's fingerprint, hex.
+    pub fingerprint: String,
+    pub policy: String,
+    pub episodes: usize,
+    /// Seed of the first episode; episode `i` ran with `seed + i`.
+    pub seed: u64,
+    /// Product type names, in the order of the per-type lists.
+    pub products: Vec<String>,
+    /// Name of the slowest critical machine `S_sc`.
+    pub bottleneck: String,
+    /// Mean units produced per type, `Y_l`.
+    pub produced: Vec<f64>,
+    pub produced_ci95: Vec<Option<f64>>,
+    /// Mean units demanded per type, `D_l`.
+    pub demand: Vec<f64>,
+    pub demand_ci95: Vec<Option<f64>>,
+    /// Mean `min(Y_l, D_l)` per type.
+    pub satisfied: Vec<f64>,
+    pub satisfied_ci95: Vec<Option<f64>>,
+    /// Mean of the episodes' `sum min(Y, D) / sum D`.
+    pub satisfaction: f64,
+    pub satisfaction_ci95: Option<f64>,
+    /// Mean upper bound on satisfied units (spec 7), over the episodes whose
+    /// LP solved (see `bound_failures`).
+    pub bound: f64,
+    pub bound_ci95: Option<f64>,
+    /// Mean of the episodes' satisfied units / bound (each `<= 1`).
+    pub attainment: f64,
+    pub attainment_ci95: Option<f64>,
+    /// Episodes whose bound LP failed (left out of `bound` and `attainment`).
+    pub bound_failures: usize,
+    /// Mean permanent production loss (Eq. 7), units.
+    pub ppl: f64,
+    pub ppl_ci95: Option<f64>,
+    /// Mean total reward (Eq. 6) per episode.
+    pub reward: f64,
+    pub reward_ci95: Option<f64>,
+    /// Mean decisions per episode.
+    pub decisions: f64,
+    /// Decisions over all episodes.
+    pub total_decisions: u64,
+    /// Mean simulated events per episode.
+    pub events: f64,
+    pub machines: Vec<MachineSummary>,
+    pub robots: Vec<RobotSummary>,
+    /// Wall time of the run, seconds (set by [`Summary::with_timing`]).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub wall_s: Option<f64>,
+    /// `total_decisions / wall_s`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub decisions_per_s: Option<f64>,
+    /// Threads used and where the CPU time went.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub threads: Option<usize>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub times: Option<RunTimes>,
+    /// Every metric's [`Stat`], by name (`produced.P1`, `satisfaction`, ...).
+    pub stats: std::collections::BTreeMap<String, Stat>,
+}
+
+impl Summary {
+    /// Summarise `metrics` (episodes of `line` under `policy`, first seed
+    /// `seed`). An empty slice gives NaN means.
+    pub fn new(line: &Line, policy: &str, seed: u64, metrics: &[EpisodeMetrics]) -> Summary {
+        let n_l = line.n_products();
+        let mut stats = std::collections::BTreeMap::new();
+        let mut per_type = |what: &str, get: fn(&EpisodeMetrics) -> &Vec<f64>| {
+            let s: Vec<Stat> = (0..n_l)
+                .map(|l| {
+                    Stat::of(
+                        metrics
+                            .iter()
+                            .map(|m| get(m).get(l).copied().unwrap_or(f64::NAN)),
+                    )
+                })
+                .collect();
+            for (l, st) in s.iter().enumerate() {
+                stats.insert(format!("{what}.{}", line.products[l].name), *st);
+            }
+            s
+        };
+        let produced = per_type("produced", |m| &m.produced);
+        let demand = per_type("demand", |m| &m.demand);
+        let satisfied = per_type("satisfied", |m| &m.satisfied);
+        let mut scalar = |what: &str, get: &dyn Fn(&EpisodeMetrics) -> f64| {
+            let s = Stat::of(metrics.iter().map(get));
+            stats.insert(what.to_string(), s);
+            s
+        };
+        let satisfaction = scalar("satisfaction", &|m| m.satisfaction);
+        let bound = scalar("bound", &|m| m.bound);
+        let attainment = scalar("attainment", &|m| m.attainment);
+        let ppl = scalar("ppl", &|m| m.ppl);
+        let reward = scalar("reward", &|m| m.reward);
+        let decisions = scalar("decisions", &|m| m.decisions as f64);
+        let events = scalar("events", &|m| m.events as f64);
+        scalar("total_produced", &|m| m.produced.iter().sum());
+        scalar("total_satisfied", &|m| m.satisfied.iter().sum());
+        let n = metrics.len() as f64;
+        let mean = |f: &dyn Fn(&EpisodeMetrics) -> f64| metrics.iter().map(f).sum::<f64>() / n;
+        let machines = line
+            .machines
+            .iter()
+            .enumerate()
+            .map(|(j, mc)| {
+                let t = |f: fn(&crate::sim::MachineTimes) -> f64| {
+                    mean(&|m| m.machines.get(j).map_or(f64::NAN, f))
+                };
+                MachineSummary {
+                    name: mc.name.clone(),
+                    busy: t(|x| x.busy),
+                    down: t(|x| x.down),
+                    starved: t(|x| x.starved),
+                    blocked: t(|x| x.blocked),
+                    waiting: t(|x| x.waiting),
+                    downtime_s: mean(&|m| m.downtime_s.get(j).copied().unwrap_or(f64::NAN)),
+                }
+            })
+            .collect();
+        let robots = (0..line.n_robots())
+            .map(|r| RobotSummary {
+                busy: mean(&|m| m.robots.get(r).map_or(f64::NAN, |x| x.busy)),
+                travel: mean(&|m| m.robots.get(r).map_or(f64::NAN, |x| x.travel)),
+            })
+            .collect();
+        let means = |s: &[Stat]| s.iter().map(|x| x.mean).collect();
+        let cis = |s: &[Stat]| s.iter().map(|x| x.ci95).collect();
+        Summary {
+            line: line.name.clone(),
+            fingerprint: format!("{:016x}", line.fingerprint()),
+            policy: policy.to_string(),
+            episodes: metrics.len(),
+            seed,
+            products: line.products.iter().map(|p| p.name.clone()).collect(),
+            bottleneck: line.machines[line.bottleneck].name.clone(),
+            produced: means(&produced),
+            produced_ci95: cis(&produced),
+            demand: means(&demand),
+            demand_ci95: cis(&demand),
+            satisfied: means(&satisfied),
+            satisfied_ci95: cis(&satisfied),
+            satisfaction: satisfaction.mean,
+            satisfaction_ci95: satisfaction.ci95,
+            bound: bound.mean,
+            bound_ci95: bound.ci95,
+            attainment: attainment.mean,
+            attainment_ci95: attainment.ci95,
+            bound_failures: metrics.len() - bound.n,
+            ppl: ppl.mean,
+            ppl_ci95: ppl.ci95,
+            reward: reward.mean,
+            reward_ci95: reward.ci95,
+            decisions: decisions.mean,
+            total_decisions: metrics.iter().map(|m| m.decisions).sum(),
+            events: events.mean,
+            machines,
+            robots,
+            wall_s: None,
+            decisions_per_s: None,
+            threads: None,
+            times: None,
+            stats,
+        }
+    }
+
+    /// Record how long the run took (wall seconds) on how many threads;
+    /// sets `decisions_per_s = total_decisions / wall_s`.
+    pub fn with_timing(mut self, wall_s: f64, threads: usize, times: RunTimes) -> Summary {
+        self.wall_s = Some(wall_s);
+        self.decisions_per_s = Some(if wall_s > 0.0 {
+            self.total_decisions as f64 / wall_s
+        } else {
+            f64::NAN
+        });
+        self.threads = Some(threads);
+        self.times = Some(times);
+        self
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::policy::rules::{Rule, RuleKind};
+
+    #[test]
+    fn t_quantiles() {
+        assert_eq!(t975(1), 12.706);
+        assert_eq!(t975(30), 2.042);
+        // Published values: t(0.975, 40) = 2.021, 60: 2.000, 120: 1.980.
+        assert!((t975(40) - 2.0211).abs() < 2e-4, "{}", t975(40));
+        assert!((t975(60) - 2.0003).abs() < 2e-4, "{}", t975(60));
+        assert!((t975(120) - 1.9799).abs() < 2e-4, "{}", t975(120));
+        // The expansion meets the table smoothly and tends to the normal.
+        assert!(t975(31) < t975(30) && t975(31) > 2.035);
+        assert!((t975(1_000_000) - 1.95996).abs() < 1e-4);
+        assert!(t975(0).is_nan());
+    }
+
+    #[test]
+    fn stat_of_known_values() {
+        let s = Stat::of([1.0, 2.0, 3.0, 4.0]);
+        assert_eq!(s.mean, 2.5);
+        assert!((s.sd - (5.0f64 / 3.0).sqrt()).abs() < 1e-12);
+        let half = 3.182 * s.sd / 2.0;
+        assert!((s.ci95.unwrap() - half).abs() < 1e-12);
+        let one = Stat::of([7.0]);
+        assert_eq!((one.mean, one.sd, one.ci95, one.n), (7.0, 0.0, None, 1));
+        let nan = Stat::of([f64::NAN, 1.0, 3.0]);
+        assert_eq!((nan.mean, nan.n), (2.0, 2));
+        assert!(Stat::of([]).mean.is_nan());
+    }
+
+    fn case_study() -> Arc<Line> {
+        let path = concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/examples/lines/paper-case-study.yaml"
+        );
+        Arc::new(crate::config::load_line(path).unwrap())
+    }
+
+    #[test]
+    fn summary_is_the_same_for_any_thread_count() {
+        let line = case_study();
+        let make = || Ok(Rule::new(RuleKind::FcfsBacklog));
+        let a = run_episodes(&line, make, 6, 11, 1, &|| {}).unwrap();
+        let b = run_episodes(&line, make, 6, 11, 3, &|| {}).unwrap();
+        assert_eq!(a, b);
+        assert_eq!(
+            a.iter().map(|m| m.seed).collect::<Vec<_>>(),
+            (11..17).collect::<Vec<_>>()
+        );
+        let s = Summary::new(&line, "fcfs-backlog", 11, &a);
+        assert_eq!(s, Summary::new(&line, "fcfs-backlog", 11, &b));
+        assert_eq!(s.episodes, 6);
+        assert_eq!(s.machines.len(), 4);
+        assert_eq!(s.bottleneck, "S1");
+        for m in &s.machines {
+            let sum = m.busy + m.down + m.starved + m.blocked + m.waiting;
+            assert!((sum - 1.0).abs() < 1e-9, "{m:?}");
+        }
+        let mean_sat: f64 = a.iter().map(|m| m.satisfaction).sum::<f64>() / 6.0;
+        assert!((s.satisfaction - mean_sat).abs() < 1e-12);
+        assert!(s.satisfaction_ci95.unwrap() > 0.0);
+        assert!(s.attainment <= 1.0 + 1e-9 && s.attainment > 0.0);
+        let total: u64 = a.iter().map(|m| m.decisions).sum();
+        assert_eq!(s.total_decisions, total);
+        let t = s.with_timing(2.0, 3, RunTimes::default());
+        assert_eq!(t.decisions_per_s, Some(total as f64 / 2.0));
+    }
+
+    #[test]
+    fn a_failing_policy_is_an_error_not_a_panic() {
+        let line = case_study();
+        let r = run_episodes(
+            &line,
+            || -> Result<Rule> { Err(crate::error::Error::arg("policy", "cannot be made")) },
+            4,
+            0,
+            2,
+            &|| {},
+        );
+        assert!(r.is_err());
+    }
 }

@@ -8,6 +8,7 @@
 //! assert_eq!(line.n_actions(), 4 * (3 + 1) + 1);
 //! ```
 
+pub mod random;
 pub mod schema;
 mod validate;
 
