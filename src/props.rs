@@ -27,8 +27,8 @@ pub fn opportunity_windows(line: &Line, state: &PlantState<'_>, out: &mut [f64])
         out[i] = parts as f64 * ct;
     }
     let mut free = 0u64;
-    for i in sc + 1..m {
-        free += state.buffer_free[i - 1] as u64;
-        out[i] = free as f64 * ct;
+    for (o, &f) in out[sc + 1..m].iter_mut().zip(&state.buffer_free[sc..]) {
+        free += f as u64;
+        *o = free as f64 * ct;
     }
 }

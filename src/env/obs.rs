@@ -67,8 +67,8 @@ pub fn scaled_backlog(line: &Line, state: &PlantState<'_>, l: usize) -> f32 {
 
 fn write_g_p(line: &Line, state: &PlantState<'_>, out: &mut [f32]) -> usize {
     let (m, l) = (line.n_machines(), line.n_products());
-    for j in 0..m {
-        out[j] = state.machines[j].assigned as f32;
+    for (o, ms) in out[..m].iter_mut().zip(state.machines) {
+        *o = ms.assigned as f32;
     }
     let p = &mut out[m..m + m * l];
     p.fill(0.0);
