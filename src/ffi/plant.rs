@@ -1,0 +1,131 @@
+//! `FmsPlantState` and `FmsAssignment`: the plant as a gateway knows it, and
+//! the answer it gets. `FmsMachineState` is [`crate::env::MachineState`]
+//! itself (renamed by cbindgen), so a sim's arrays are handed out as they are.
+
+use super::{slice, FfiError, FfiResult};
+use crate::env::{Action, MachineState, PlantState};
+use crate::line::Line;
+
+/// The plant in plain terms, as a gateway knows it: the library derives the
+/// observation and the mask from it, so a gateway never builds feature
+/// vectors. Every pointer is borrowed for the duration of one call only and
+/// must point to at least its count of elements (NULL is accepted only for a
+/// count of 0). Every count must match the line; every value is checked.
+#[repr(C)]
+#[derive(Debug, Clone, Copy)]
+pub struct FmsPlantState {
+    /// Seconds since the shift began (finite, >= 0).
+    pub time_s: f64,
+    /// Per machine, in line order.
+    pub machines: *const MachineState,
+    /// Number of machines (`FmsLineInfo.n_machines`).
+    pub n_machines: usize,
+    /// `(M-1) * L` counts, `[b * L + l]`: parts of type `l` in buffer `b`
+    /// that no task in progress has claimed.
+    pub buffer_parts: *const u32,
+    /// `(M-1) * L` (`FmsLineInfo.n_buffer_parts`).
+    pub n_buffer_parts: usize,
+    /// Per buffer: free slots that no task in progress has claimed.
+    pub buffer_free: *const u32,
+    /// Number of buffers, `M - 1`.
+    pub n_buffers: usize,
+    /// Per robot: the machine index it stands at (while travelling, the one
+    /// it left).
+    pub robot_machine: *const u32,
+    /// Per robot: 1 while it carries out a task, 0 when idle.
+    pub robot_busy: *const u8,
+    /// Number of robots (length of `robot_machine` and of `robot_busy`).
+    pub n_robots: usize,
+    /// Per product type: cumulative demand in this shift (units, >= 0).
+    pub demand: *const f64,
+    /// Per product type: cumulative production in this shift (units, >= 0).
+    pub produced: *const f64,
+    /// Number of product types (length of `demand` and of `produced`).
+    pub n_products: usize,
+}
+
+/// The task a policy assigns to a robot.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct FmsAssignment {
+    /// The action index (`FmsLineInfo.n_actions - 1` is wait).
+    pub action: u32,
+    /// The machine to serve; -1 for wait.
+    pub machine: i32,
+    /// The product type to load after unloading any finished part; -1 for
+    /// unload only, or wait.
+    pub product: i32,
+}
+
+impl FmsAssignment {
+    pub(crate) fn from_action(line: &Line, action: usize) -> FmsAssignment {
+        let (machine, product) = match Action::decode(line, action) {
+            Some(Action::Task { machine, load }) => (machine as i32, load.map_or(-1, |l| l as i32)),
+            Some(Action::Wait) | None => (-1, -1),
+        };
+        FmsAssignment {
+            action: action as u32,
+            machine,
+            product,
+        }
+    }
+}
+
+impl FmsPlantState {
+    /// The same arrays seen as C pointers (no copy).
+    pub(crate) fn from_plant(s: &PlantState<'_>) -> FmsPlantState {
+        FmsPlantState {
+            time_s: s.time_s,
+            machines: s.machines.as_ptr(),
+            n_machines: s.machines.len(),
+            buffer_parts: s.buffer_parts.as_ptr(),
+            n_buffer_parts: s.buffer_parts.len(),
+            buffer_free: s.buffer_free.as_ptr(),
+            n_buffers: s.buffer_free.len(),
+            robot_machine: s.robot_machine.as_ptr(),
+            robot_busy: s.robot_busy.as_ptr(),
+            n_robots: s.robot_machine.len(),
+            demand: s.demand.as_ptr(),
+            produced: s.produced.as_ptr(),
+            n_products: s.demand.len(),
+        }
+    }
+
+    /// Borrow the caller's arrays as a [`PlantState`] after checking every
+    /// count against `line` (before any slice is made). The values are
+    /// checked by [`PlantState::check`], which the decision calls run.
+    ///
+    /// # Safety
+    /// Each non-NULL pointer points to its count of initialised elements that
+    /// nobody writes during the call.
+    pub(crate) unsafe fn borrow<'a>(&'a self, line: &Line) -> FfiResult<PlantState<'a>> {
+        let (m, l, nb, n) = (
+            line.n_machines(),
+            line.n_products(),
+            line.n_buffers(),
+            line.n_robots(),
+        );
+        for (name, got, want) in [
+            ("state.n_machines", self.n_machines, m),
+            ("state.n_buffer_parts", self.n_buffer_parts, nb * l),
+            ("state.n_buffers", self.n_buffers, nb),
+            ("state.n_robots", self.n_robots, n),
+            ("state.n_products", self.n_products, l),
+        ] {
+            if got != want {
+                return Err(FfiError::arg(name, format!("{got}, the line needs {want}")));
+            }
+        }
+        let state = PlantState {
+            time_s: self.time_s,
+            machines: slice(self.machines, m, "state.machines")?,
+            buffer_parts: slice(self.buffer_parts, nb * l, "state.buffer_parts")?,
+            buffer_free: slice(self.buffer_free, nb, "state.buffer_free")?,
+            robot_machine: slice(self.robot_machine, n, "state.robot_machine")?,
+            robot_busy: slice(self.robot_busy, n, "state.robot_busy")?,
+            demand: slice(self.demand, l, "state.demand")?,
+            produced: slice(self.produced, l, "state.produced")?,
+        };
+        Ok(state)
+    }
+}

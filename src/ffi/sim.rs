@@ -1,0 +1,342 @@
+//! `FmsSim`: one episode of a line, driven epoch by epoch.
+
+use super::{
+    exact_len, ffi_boundary, out_ptr, req, req_mut, robot_index, slice_mut, FfiError, FmsLine,
+    FmsPlantState, FmsStatus,
+};
+use crate::env::ObsLayout;
+use crate::sim::{EpisodeMetrics, Sim};
+use std::ffi::c_char;
+
+/// A simulator of one line, run from decision epoch to decision epoch.
+/// Made by `fms_sim_new`, freed by `fms_sim_free`. One thread at a time: a
+/// sim may move between threads, but calls on one sim must not overlap
+/// (including `const` ones with mutating ones). Different sims are
+/// independent.
+pub struct FmsSim {
+    pub(crate) sim: Sim,
+}
+
+thread_local! {
+    /// Scratch for masks (grown on first use per thread, then reused).
+    static MASK: std::cell::RefCell<Vec<bool>> = const { std::cell::RefCell::new(Vec::new()) };
+}
+
+/// The result of `fms_sim_advance`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct FmsStep {
+    /// Simulation time at the new epoch (or the end of the shift), seconds.
+    pub time_s: f64,
+    /// Reward of Eq. 6 for the interval since the previous epoch.
+    pub reward: f64,
+    /// 1 when the shift has ended, else 0.
+    pub done: u8,
+}
+
+/// Observation layouts, for `fms_sim_observe_layout` and
+/// `FmsTrainOptions.obs_layout` (passed as `uint32_t`).
+#[repr(C)]
+#[allow(non_camel_case_types)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FmsObsLayout {
+    /// The paper's observation plus machine flags, buffers, backlog, own
+    /// position, opportunity windows and time (`FmsLineInfo.obs_len`).
+    FMS_OBS_EXTENDED = 0,
+    /// The paper's Eq. 2 (`FmsLineInfo.paper_obs_len`).
+    FMS_OBS_PAPER = 1,
+}
+
+pub(crate) fn layout_from_u32(v: u32, name: &str) -> Result<ObsLayout, FfiError> {
+    match v {
+        0 => Ok(ObsLayout::Extended),
+        1 => Ok(ObsLayout::Paper),
+        _ => Err(FfiError::arg(
+            name,
+            format!("{v} is not an observation layout (0 extended, 1 paper)"),
+        )),
+    }
+}
+
+/// Make a simulator of `line` for the episode `seed`, already run to its
+/// first decision epoch. On success `*out` receives a new sim that the caller
+/// owns (free it with `fms_sim_free`); the sim keeps its own reference to the
+/// line, so the line may be freed first. `*out` is untouched on failure.
+/// Thread-safe (the line may be shared).
+#[no_mangle]
+pub unsafe extern "C" fn fms_sim_new(
+    line: *const FmsLine,
+    seed: u64,
+    out: *mut *mut FmsSim,
+) -> FmsStatus {
+    ffi_boundary!("fms_sim_new", {
+        let line = req(line, "line")?.line.clone();
+        let out = out_ptr(out, "out")?;
+        let sim = FmsSim {
+            sim: Sim::new(line, seed),
+        };
+        *out = Box::into_raw(Box::new(sim));
+        Ok(())
+    })
+}
+
+/// Start a new episode with `seed`, run to its first epoch, reusing all
+/// memory. The same seed gives the same failures and orders (common random
+/// numbers). Invalidates pointers from `fms_sim_plant_state`.
+#[no_mangle]
+pub unsafe extern "C" fn fms_sim_reset(sim: *mut FmsSim, seed: u64) -> FmsStatus {
+    ffi_boundary!("fms_sim_reset", {
+        req_mut(sim, "sim")?.sim.reset(seed);
+        Ok(())
+    })
+}
+
+/// The robots to decide at this epoch, in robot order (none once the shift
+/// has ended). Writes them to `robots[0..*n]` and the count to `*n`.
+/// `robots` may be NULL when `cap` is 0. When `cap` is smaller than the count,
+/// fails with `FMS_BUFFER_TOO_SMALL`, sets `*n` to the count needed and
+/// leaves `robots` untouched; a `cap` of `FmsLineInfo.n_robots` always
+/// suffices.
+#[no_mangle]
+pub unsafe extern "C" fn fms_sim_pending(
+    sim: *const FmsSim,
+    robots: *mut u32,
+    cap: usize,
+    n: *mut usize,
+) -> FmsStatus {
+    ffi_boundary!("fms_sim_pending", {
+        let sim = &req(sim, "sim")?.sim;
+        let n = out_ptr(n, "n")?;
+        let pending = sim.pending();
+        if cap < pending.len() {
+            *n = pending.len();
+            return Err(FfiError::new(
+                FmsStatus::FMS_BUFFER_TOO_SMALL,
+                format!(
+                    "robots: capacity {cap}, {} robots are pending",
+                    pending.len()
+                ),
+            ));
+        }
+        let dst = slice_mut(robots, pending.len(), "robots")?;
+        dst.copy_from_slice(pending);
+        *n = pending.len();
+        Ok(())
+    })
+}
+
+/// 1 in `*done` when the shift has ended, else 0.
+#[no_mangle]
+pub unsafe extern "C" fn fms_sim_done(sim: *const FmsSim, done: *mut u8) -> FmsStatus {
+    ffi_boundary!("fms_sim_done", {
+        let sim = &req(sim, "sim")?.sim;
+        let done = out_ptr(done, "done")?;
+        *done = sim.done() as u8;
+        Ok(())
+    })
+}
+
+/// Simulation time, seconds since the shift began, in `*time_s`.
+#[no_mangle]
+pub unsafe extern "C" fn fms_sim_time(sim: *const FmsSim, time_s: *mut f64) -> FmsStatus {
+    ffi_boundary!("fms_sim_time", {
+        let sim = &req(sim, "sim")?.sim;
+        let time_s = out_ptr(time_s, "time_s")?;
+        *time_s = sim.time_s();
+        Ok(())
+    })
+}
+
+/// Write `robot`'s observation in the extended layout into `obs`, which must
+/// hold exactly `FmsLineInfo.obs_len` floats (`len`).
+#[no_mangle]
+pub unsafe extern "C" fn fms_sim_observe(
+    sim: *const FmsSim,
+    robot: u32,
+    obs: *mut f32,
+    len: usize,
+) -> FmsStatus {
+    ffi_boundary!("fms_sim_observe", {
+        observe(sim, robot, ObsLayout::Extended, obs, len)
+    })
+}
+
+/// Write `robot`'s observation in `layout` (an `FmsObsLayout` value) into
+/// `obs`, which must hold exactly that layout's length (`len`).
+#[no_mangle]
+pub unsafe extern "C" fn fms_sim_observe_layout(
+    sim: *const FmsSim,
+    robot: u32,
+    layout: u32,
+    obs: *mut f32,
+    len: usize,
+) -> FmsStatus {
+    ffi_boundary!("fms_sim_observe_layout", {
+        let layout = layout_from_u32(layout, "layout")?;
+        observe(sim, robot, layout, obs, len)
+    })
+}
+
+unsafe fn observe(
+    sim: *const FmsSim,
+    robot: u32,
+    layout: ObsLayout,
+    obs: *mut f32,
+    len: usize,
+) -> Result<(), FfiError> {
+    let sim = &req(sim, "sim")?.sim;
+    let line = sim.line();
+    let r = robot_index(robot, line.n_robots())?;
+    exact_len("len", len, layout.len(line))?;
+    let out = slice_mut(obs, len, "obs")?;
+    sim.observe(r, layout, out);
+    Ok(())
+}
+
+/// Write `robot`'s action mask into `mask` (exactly `FmsLineInfo.n_actions`
+/// bytes, `len`): 1 where the action is feasible now, else 0. Wait (the last)
+/// is always 1; a robot that is not pending, or has acted in this epoch, may
+/// only wait.
+#[no_mangle]
+pub unsafe extern "C" fn fms_sim_action_mask(
+    sim: *const FmsSim,
+    robot: u32,
+    mask: *mut u8,
+    len: usize,
+) -> FmsStatus {
+    ffi_boundary!("fms_sim_action_mask", {
+        let sim = &req(sim, "sim")?.sim;
+        let line = sim.line();
+        let r = robot_index(robot, line.n_robots())?;
+        exact_len("len", len, line.n_actions())?;
+        let out = slice_mut(mask, len, "mask")?;
+        MASK.with(|m| {
+            let mut m = m.borrow_mut();
+            m.resize(len, false);
+            sim.action_mask(r, &mut m);
+            for (o, &ok) in out.iter_mut().zip(m.iter()) {
+                *o = ok as u8;
+            }
+        });
+        Ok(())
+    })
+}
+
+/// Apply `action` for the pending `robot` (strict). Robots of one epoch act
+/// in robot order, each on the state the robots before it left. An action
+/// that is out of range fails with `FMS_INVALID_ARGUMENT`; one the mask
+/// forbids (or for a robot that is not pending) with `FMS_INFEASIBLE_ACTION`
+/// and a message saying why; either way nothing changes.
+#[no_mangle]
+pub unsafe extern "C" fn fms_sim_act(sim: *mut FmsSim, robot: u32, action: u32) -> FmsStatus {
+    ffi_boundary!("fms_sim_act", {
+        let s = req_mut(sim, "sim")?;
+        s.sim.act(robot as usize, action as usize)?;
+        Ok(())
+    })
+}
+
+/// Run to the next decision epoch or the end of the shift; pending robots
+/// that have not acted wait. Writes time, reward of the interval and whether
+/// the shift has ended to `*out`. After the end it returns `done = 1` and a
+/// reward of 0 again. Invalidates pointers from `fms_sim_plant_state`.
+#[no_mangle]
+pub unsafe extern "C" fn fms_sim_advance(sim: *mut FmsSim, out: *mut FmsStep) -> FmsStatus {
+    ffi_boundary!("fms_sim_advance", {
+        let s = req_mut(sim, "sim")?;
+        let out = out_ptr(out, "out")?;
+        let step = s.sim.advance();
+        *out = FmsStep {
+            time_s: step.time_s,
+            reward: step.reward,
+            done: step.done as u8,
+        };
+        Ok(())
+    })
+}
+
+#[derive(serde::Serialize)]
+struct MetricsJson<'a> {
+    line: &'a str,
+    #[serde(flatten)]
+    metrics: &'a EpisodeMetrics,
+}
+
+/// The episode's metrics (so far, if it has not ended) as JSON, the same
+/// fields as the command line's per-episode metrics:
+/// `{"line": name, "seed", "elapsed_s", "produced": [per type],
+/// "demand": [..], "satisfied": [min(produced, demand)], "satisfaction"
+/// (sum satisfied / sum demand, in [0, 1]), "ppl", "reward",
+/// "machines": [{"busy","down","starved","blocked","waiting"} fractions],
+/// "robots": [{"busy","travel"}], "decisions", "events", "downtime_s": [..],
+/// "bound" (upper bound on satisfied units), "attainment"}`; a value that is
+/// not a number (e.g. a failed bound) is `null`.
+///
+/// Writes the text and a terminating NUL into `buf` and the bytes written
+/// (NUL included) to `*needed`. When `cap` is smaller, fails with
+/// `FMS_BUFFER_TOO_SMALL`, sets `*needed` to the size required (NUL
+/// included) and leaves `buf` untouched: call once with `buf = NULL, cap = 0`
+/// to learn the size. `needed` must not be NULL.
+#[no_mangle]
+pub unsafe extern "C" fn fms_sim_metrics_json(
+    sim: *const FmsSim,
+    buf: *mut c_char,
+    cap: usize,
+    needed: *mut usize,
+) -> FmsStatus {
+    ffi_boundary!("fms_sim_metrics_json", {
+        let sim = &req(sim, "sim")?.sim;
+        let needed = out_ptr(needed, "needed")?;
+        let metrics = sim.metrics();
+        let json = serde_json::to_string(&MetricsJson {
+            line: &sim.line().name,
+            metrics: &metrics,
+        })
+        .map_err(|e| {
+            FfiError::new(
+                FmsStatus::FMS_INTERNAL_ERROR,
+                format!("metrics to JSON: {e}"),
+            )
+        })?;
+        let size = json.len() + 1;
+        if cap < size {
+            *needed = size;
+            return Err(FfiError::new(
+                FmsStatus::FMS_BUFFER_TOO_SMALL,
+                format!("buf: capacity {cap}, the metrics need {size} bytes"),
+            ));
+        }
+        let dst = slice_mut(buf.cast::<u8>(), size, "buf")?;
+        dst[..json.len()].copy_from_slice(json.as_bytes());
+        dst[json.len()] = 0;
+        *needed = size;
+        Ok(())
+    })
+}
+
+/// The sim's own plant state, in the terms of `FmsPlantState`, written to
+/// `*out`. The pointers in it point into the sim (no copy) and are valid
+/// until the sim next changes (`fms_sim_act`, `fms_sim_advance`,
+/// `fms_sim_reset`, `fms_sim_free`); copy what you need to keep.
+#[no_mangle]
+pub unsafe extern "C" fn fms_sim_plant_state(
+    sim: *const FmsSim,
+    out: *mut FmsPlantState,
+) -> FmsStatus {
+    ffi_boundary!("fms_sim_plant_state", {
+        let sim = &req(sim, "sim")?.sim;
+        let out = out_ptr(out, "out")?;
+        *out = FmsPlantState::from_plant(&sim.plant_state());
+        Ok(())
+    })
+}
+
+/// Free a sim. NULL is fine. The caller must not use `sim` afterwards.
+#[no_mangle]
+pub unsafe extern "C" fn fms_sim_free(sim: *mut FmsSim) {
+    ffi_boundary!(void "fms_sim_free", {
+        if !sim.is_null() {
+            drop(Box::from_raw(sim));
+        }
+    })
+}
