@@ -360,6 +360,7 @@ impl Summary {
         let events = scalar("events", &|m| m.events as f64);
         scalar("total_produced", &|m| m.produced.iter().sum());
         scalar("total_satisfied", &|m| m.satisfied.iter().sum());
+        scalar("total_demand", &|m| m.demand.iter().sum());
         let n = metrics.len() as f64;
         let mean = |f: &dyn Fn(&EpisodeMetrics) -> f64| metrics.iter().map(f).sum::<f64>() / n;
         let machines = line

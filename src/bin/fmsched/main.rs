@@ -1,1 +1,82 @@
-fn main() {}
+//! The `fmsched` command line: one module per command. The commands hold no
+//! logic beyond argument checking, conversion and printing; everything they
+//! compute comes from the library.
+//!
+//! Exit codes: 0 success; 1 a run failed (I/O, the bound LP, an episode);
+//! 2 invalid input (a line file that does not parse or validate, a bad
+//! argument or policy file; clap's usage errors are 2 as well).
+
+mod check;
+mod gen_lines;
+mod simulate;
+
+use clap::{Parser, Subcommand};
+use std::process::ExitCode;
+
+#[derive(Parser)]
+#[command(
+    name = "fmsched",
+    version,
+    about = "Mobile-robot scheduling for multiproduct flexible manufacturing lines",
+    long_about = "Mobile-robot scheduling for multiproduct flexible manufacturing lines: \
+                  check a line file, simulate dispatching rules or trained policies on it, \
+                  generate random lines from the paper's ranges."
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Validate a line file and print its summary: machines, buffers, routes,
+    /// robots, demand, the bottleneck S_sc and the expected upper bound.
+    Check(check::CheckArgs),
+    /// Run episodes of a line under a rule or a trained policy and print the
+    /// means with 95% confidence intervals (Student t).
+    Simulate(simulate::SimulateArgs),
+    /// Write random valid lines drawn from the paper's ranges (spec section 8).
+    GenLines(gen_lines::GenLinesArgs),
+}
+
+/// Write `text` to stdout. A closed pipe (`fmsched ... | head`) ends the
+/// output quietly; any other failure is an error naming stdout.
+pub(crate) fn emit(text: &str) -> fmsched::Result<()> {
+    use std::io::Write as _;
+    let mut out = std::io::stdout().lock();
+    match out.write_all(text.as_bytes()).and_then(|()| out.flush()) {
+        Ok(()) => Ok(()),
+        Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => Ok(()),
+        Err(e) => Err(fmsched::Error::Io {
+            path: "<stdout>".into(),
+            source: e,
+        }),
+    }
+}
+
+/// Print `e` on stderr and map it to the exit code.
+fn fail(e: &fmsched::Error) -> ExitCode {
+    eprintln!("error: {e}");
+    ExitCode::from(exit_code(e))
+}
+
+fn exit_code(e: &fmsched::Error) -> u8 {
+    use fmsched::Error as E;
+    match e {
+        E::Yaml { .. } | E::Config { .. } | E::InvalidArgument { .. } | E::Policy { .. } => 2,
+        _ => 1,
+    }
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Check(a) => check::run(a),
+        Command::Simulate(a) => simulate::run(a),
+        Command::GenLines(a) => gen_lines::run(a),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => fail(&e),
+    }
+}

@@ -1,0 +1,206 @@
+//! `fmsched check LINE.yaml`: validate a line and print what it is.
+
+use fmsched::line::Line;
+use fmsched::{config, Result};
+use std::fmt::Write as _;
+use std::path::PathBuf;
+
+#[derive(clap::Args)]
+pub struct CheckArgs {
+    /// The line file (YAML).
+    pub line: PathBuf,
+}
+
+pub fn run(args: CheckArgs) -> Result<()> {
+    let line = config::load_line(&args.line)?;
+    let bound = fmsched::bound::expected_upper_bound(&line)?;
+    crate::emit(&summary(&line, &args.line.display().to_string(), bound))
+}
+
+fn num(x: f64) -> String {
+    // Shortest form that reads well: 60, 62.5, 0.333.
+    if x == x.round() && x.abs() < 1e12 {
+        format!("{x:.0}")
+    } else {
+        let s = format!("{x:.3}");
+        s.trim_end_matches('0').trim_end_matches('.').to_string()
+    }
+}
+
+/// The text `check` prints for a valid line whose expected bound is `bound`.
+pub fn summary(line: &Line, source: &str, bound: f64) -> String {
+    let mut o = String::new();
+    let h = line.horizon_s / 3600.0;
+    let n_l = line.n_products();
+    let _ = writeln!(o, "{source}: valid line {:?}", line.name);
+    let _ = writeln!(
+        o,
+        "horizon {} h, travel {} s between adjacent machines, fingerprint {:016x}",
+        num(h),
+        num(line.travel_s),
+        line.fingerprint()
+    );
+
+    let _ = writeln!(o, "\nmachines ({}):", line.n_machines());
+    let _ = writeln!(
+        o,
+        "  {:<10} {:>14} {:>6} {:>6} {:>8} {:>9} {:>9} {:>6} {:>9} {:>6}",
+        "name", "T_p s", "T_l s", "T_u s", "CT s", "MTBF min", "MTTR min", "e_j", "rho_j s", "util"
+    );
+    for (j, mc) in line.machines.iter().enumerate() {
+        let routed: Vec<usize> = (0..n_l).filter(|&l| line.routed(l, j)).collect();
+        let first = routed.first().map_or(0.0, |&l| mc.processing_s[l]);
+        let tp = if routed.iter().all(|&l| mc.processing_s[l] == first) {
+            num(first)
+        } else {
+            routed
+                .iter()
+                .map(|&l| format!("{}:{}", line.products[l].name, num(mc.processing_s[l])))
+                .collect::<Vec<_>>()
+                .join(",")
+        };
+        let (mtbf, mttr) = match mc.mtbf_s {
+            Some(b) => (num(b / 60.0), num(mc.mttr_s / 60.0)),
+            None => ("never".to_string(), "-".to_string()),
+        };
+        let rho = line.load(j);
+        let util = rho * line.demand.rate_per_h / 3600.0;
+        let mark = if j == line.bottleneck {
+            "  <- S_sc"
+        } else {
+            ""
+        };
+        let _ = writeln!(
+            o,
+            "  {:<10} {:>14} {:>6} {:>6} {:>8} {:>9} {:>9} {:>6.3} {:>9.1} {:>6.3}{mark}",
+            mc.name,
+            tp,
+            num(mc.load_s),
+            num(mc.unload_s),
+            num(line.mean_cycle_time(j)),
+            mtbf,
+            mttr,
+            mc.efficiency(),
+            rho,
+            util,
+        );
+    }
+    let _ = writeln!(
+        o,
+        "  CT: mean cycle time over the types routed here, weighted by the mix; e_j = MTBF/(MTBF+MTTR);\n  \
+         rho_j = (mix share routed through j) * CT_j / e_j; util = rho_j * demand rate (above 1: demand exceeds what j can make)"
+    );
+
+    let _ = writeln!(o, "\nbuffers ({}):", line.n_buffers());
+    for (b, buf) in line.buffers.iter().enumerate() {
+        let initial: Vec<String> = buf
+            .initial
+            .iter()
+            .enumerate()
+            .filter(|(_, &n)| n > 0)
+            .map(|(l, n)| format!("{}: {n}", line.products[l].name))
+            .collect();
+        let _ = writeln!(
+            o,
+            "  B{} in front of {:<8} capacity {:>4}, initial {}",
+            b + 1,
+            line.machines[b + 1].name,
+            buf.capacity,
+            if initial.is_empty() {
+                "empty".to_string()
+            } else {
+                initial.join(", ")
+            }
+        );
+    }
+
+    let _ = writeln!(o, "\nproducts ({n_l}):");
+    for (l, p) in line.products.iter().enumerate() {
+        let route: Vec<&str> = p
+            .route
+            .iter()
+            .map(|&j| line.machines[j].name.as_str())
+            .collect();
+        let _ = writeln!(
+            o,
+            "  {:<10} mix {:.3}  route {}",
+            p.name,
+            line.demand.mix[l],
+            route.join(" -> ")
+        );
+    }
+
+    let starts: Vec<&str> = line
+        .robot_start
+        .iter()
+        .map(|&j| line.machines[j].name.as_str())
+        .collect();
+    let _ = writeln!(
+        o,
+        "\nrobots: {}, starting at {}",
+        line.n_robots(),
+        starts.join(", ")
+    );
+    let process = match line.demand.process {
+        config::schema::DemandProcess::Poisson => "poisson",
+        config::schema::DemandProcess::Deterministic => "deterministic",
+    };
+    let per_type: Vec<String> = (0..n_l)
+        .map(|l| {
+            format!(
+                "{} {:.1}",
+                line.products[l].name,
+                line.demand.expected(l, line.horizon_s)
+            )
+        })
+        .collect();
+    let _ = writeln!(
+        o,
+        "demand: {process}, {} units/h ({:.1} per shift: {})",
+        num(line.demand.rate_per_h),
+        line.demand.rate_per_h * h,
+        per_type.join(", ")
+    );
+    let r = &line.reward;
+    let weights = |v: &[f64]| v.iter().map(|&x| num(x)).collect::<Vec<_>>().join(", ");
+    let _ = writeln!(
+        o,
+        "reward (Eq. 6): ppl {}, delay [{}], surfeit [{}]",
+        num(r.ppl),
+        weights(&r.delay),
+        weights(&r.surfeit)
+    );
+
+    let sc = line.bottleneck;
+    let mut highest = 0;
+    for j in 1..line.n_machines() {
+        if line.load(j) > line.load(highest) {
+            highest = j;
+        }
+    }
+    let why = if highest == sc {
+        format!("highest load rho = {:.1} s", line.load(sc))
+    } else {
+        format!(
+            "named in the line file; rho = {:.1} s, highest load {} rho = {:.1} s",
+            line.load(sc),
+            line.machines[highest].name,
+            line.load(highest)
+        )
+    };
+    let _ = writeln!(
+        o,
+        "\nbottleneck S_sc = {} ({why}; CT_sc = {} s, PPL unit CT_sc + T_travel = {} s)",
+        line.machines[sc].name,
+        num(line.ct_sc()),
+        num(line.ppl_unit_s()),
+    );
+    let _ = writeln!(
+        o,
+        "expected upper bound per shift: {bound:.1} units ({:.2} per hour) of {:.1} demanded \
+         (spec 7: expected downtime (1 - e_j) H, expected demand)",
+        bound / h,
+        line.demand.rate_per_h * h,
+    );
+    o
+}

@@ -1,0 +1,332 @@
+//! `fmsched simulate`: episodes of a line under a rule or a trained policy,
+//! in parallel over seeds, summarised with 95% confidence intervals.
+
+use fmsched::eval::{self, RunTimes, Summary};
+use fmsched::line::Line;
+use fmsched::policy::neural::NeuralPolicy;
+use fmsched::{config, Error, Result, Rule, RuleKind};
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+#[derive(clap::Args)]
+#[command(
+    after_help = "Episode i runs with seed S + i (wrapping), so a policy compared with \
+another on the same seeds meets the same failures and orders. Results are identical for any \
+--threads. The ± figures are half-widths of 95% confidence intervals for the mean over \
+episodes from Student's t distribution: t(0.975, n-1) * sd / sqrt(n)."
+)]
+pub struct SimulateArgs {
+    /// The line file (YAML).
+    pub line: PathBuf,
+    /// A dispatching rule (random, fcfs-backlog, nearest, ow-priority,
+    /// min-outgoing-space) or a trained policy file (*.safetensors).
+    #[arg(long, short)]
+    pub policy: String,
+    /// Number of episodes (shifts).
+    #[arg(long, short = 'n', default_value_t = 100,
+          value_parser = clap::value_parser!(u64).range(1..=100_000_000))]
+    pub episodes: u64,
+    /// Seed of the first episode.
+    #[arg(long, short, default_value_t = 1)]
+    pub seed: u64,
+    /// Worker threads [default: the available cores].
+    #[arg(long, short = 't', value_parser = clap::value_parser!(u64).range(1..=4096))]
+    pub threads: Option<u64>,
+    /// Print one JSON object on stdout instead of the table.
+    #[arg(long)]
+    pub json: bool,
+    /// Never show the progress bar.
+    #[arg(long)]
+    pub no_progress: bool,
+}
+
+/// A policy named on the command line.
+enum Choice {
+    Rule(RuleKind),
+    Neural(NeuralPolicy),
+}
+
+fn known_rules() -> String {
+    RuleKind::ALL
+        .iter()
+        .map(|k| k.name())
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
+fn resolve_policy(spec: &str, line: &Line) -> Result<Choice> {
+    if let Some(kind) = RuleKind::from_name(spec) {
+        return Ok(Choice::Rule(kind));
+    }
+    let path = Path::new(spec);
+    let looks_like_file = spec.ends_with(".safetensors") || path.is_file();
+    if !looks_like_file {
+        return Err(Error::InvalidArgument {
+            name: "--policy".into(),
+            message: format!(
+                "unknown policy {spec:?}: not a rule (known rules: {}) and not a policy file \
+                 (*.safetensors)",
+                known_rules()
+            ),
+        });
+    }
+    let policy = NeuralPolicy::load(path)?;
+    policy.check_line(line)?;
+    if !policy.same_line(line) {
+        let m = policy.meta();
+        eprintln!(
+            "warning: policy {spec} was trained on line {:?} (fingerprint {:016x}), not on \
+             this line {:?} (fingerprint {:016x}); it fits the line's dimensions and will run",
+            m.line_name,
+            m.line_fingerprint,
+            line.name,
+            line.fingerprint()
+        );
+    }
+    Ok(Choice::Neural(policy))
+}
+
+/// A progress bar on stderr that shows itself only once the run has taken
+/// more than a second, and only when stderr is a terminal.
+struct Progress {
+    bar: Option<ProgressBar>,
+    start: Instant,
+    shown: AtomicBool,
+}
+
+impl Progress {
+    fn new(len: u64, enabled: bool) -> Progress {
+        let bar = enabled.then(|| {
+            let bar = ProgressBar::with_draw_target(Some(len), ProgressDrawTarget::hidden());
+            if let Ok(style) = ProgressStyle::with_template(
+                "{elapsed_precise} [{bar:40}] {pos}/{len} episodes, {per_sec}, eta {eta}",
+            ) {
+                bar.set_style(style.progress_chars("=> "));
+            }
+            bar
+        });
+        Progress {
+            bar,
+            start: Instant::now(),
+            shown: AtomicBool::new(false),
+        }
+    }
+    fn tick(&self) {
+        if let Some(bar) = &self.bar {
+            bar.inc(1);
+            if !self.shown.load(Ordering::Relaxed)
+                && self.start.elapsed() > Duration::from_secs(1)
+                && !self.shown.swap(true, Ordering::Relaxed)
+            {
+                bar.set_draw_target(ProgressDrawTarget::stderr());
+            }
+        }
+    }
+    fn finish(&self) {
+        if let Some(bar) = &self.bar {
+            bar.finish_and_clear();
+        }
+    }
+}
+
+pub fn run(args: SimulateArgs) -> Result<()> {
+    let line = Arc::new(config::load_line(&args.line)?);
+    let choice = resolve_policy(&args.policy, &line)?;
+    let episodes = usize::try_from(args.episodes).map_err(|_| Error::InvalidArgument {
+        name: "--episodes".into(),
+        message: format!("{} is too large for this machine", args.episodes),
+    })?;
+    let threads = match args.threads {
+        Some(t) => t as usize,
+        None => std::thread::available_parallelism().map_or(1, |n| n.get()),
+    }
+    .min(episodes);
+    let progress = Progress::new(
+        args.episodes,
+        !args.no_progress && std::io::stderr().is_terminal(),
+    );
+    let tick = || progress.tick();
+    let t0 = Instant::now();
+    let run = match &choice {
+        Choice::Rule(kind) => {
+            let kind = *kind;
+            eval::run_episodes_timed(
+                &line,
+                move || Ok(Rule::new(kind)),
+                episodes,
+                args.seed,
+                threads,
+                &tick,
+            )
+        }
+        Choice::Neural(policy) => eval::run_episodes_timed(
+            &line,
+            || Ok(policy.clone()),
+            episodes,
+            args.seed,
+            threads,
+            &tick,
+        ),
+    };
+    let wall_s = t0.elapsed().as_secs_f64();
+    progress.finish();
+    let (metrics, times) = run?;
+    let summary =
+        Summary::new(&line, &args.policy, args.seed, &metrics).with_timing(wall_s, threads, times);
+    if summary.bound_failures > 0 {
+        eprintln!(
+            "warning: the upper-bound LP failed in {} of {} episodes; bound and attainment are \
+             over the others",
+            summary.bound_failures, summary.episodes
+        );
+    }
+    if args.json {
+        crate::emit(&(json(&summary, &args.line) + "\n"))
+    } else {
+        crate::emit(&table(&summary, &line, times))
+    }
+}
+
+fn json(summary: &Summary, line_file: &Path) -> String {
+    let mut v = match serde_json::to_value(summary) {
+        Ok(v) => v,
+        // Serialising plain numbers and strings cannot fail; say so if it did.
+        Err(e) => serde_json::json!({ "error": e.to_string() }),
+    };
+    if let Some(obj) = v.as_object_mut() {
+        obj.insert(
+            "line_file".into(),
+            serde_json::Value::String(line_file.display().to_string()),
+        );
+        obj.insert(
+            "ci".into(),
+            serde_json::Value::String(
+                "95% half-width, Student t: t(0.975, n-1) * sd / sqrt(n)".into(),
+            ),
+        );
+    }
+    v.to_string()
+}
+
+fn pm(mean: f64, ci: Option<f64>, decimals: usize) -> String {
+    match ci {
+        Some(c) => format!("{mean:.decimals$} ± {c:.decimals$}"),
+        None => format!("{mean:.decimals$}"),
+    }
+}
+
+fn table(s: &Summary, line: &Line, times: RunTimes) -> String {
+    use std::fmt::Write as _;
+    let mut o = String::new();
+    let last = s.seed.wrapping_add(s.episodes as u64 - 1);
+    let _ = writeln!(
+        o,
+        "line {}, policy {}, {} episode{} (seeds {}..={}), {} thread{}",
+        s.line,
+        s.policy,
+        s.episodes,
+        if s.episodes == 1 { "" } else { "s" },
+        s.seed,
+        last,
+        s.threads.unwrap_or(1),
+        if s.threads == Some(1) { "" } else { "s" },
+    );
+    let _ = writeln!(
+        o,
+        "means per episode ± half-width of the 95% confidence interval (Student t)\n"
+    );
+    let _ = writeln!(
+        o,
+        "  {:<10} {:>18} {:>18} {:>18}",
+        "type", "produced", "demand", "satisfied"
+    );
+    for (l, name) in s.products.iter().enumerate() {
+        let _ = writeln!(
+            o,
+            "  {:<10} {:>18} {:>18} {:>18}",
+            name,
+            pm(s.produced[l], s.produced_ci95[l], 2),
+            pm(s.demand[l], s.demand_ci95[l], 2),
+            pm(s.satisfied[l], s.satisfied_ci95[l], 2),
+        );
+    }
+    let stat = |k: &str| {
+        s.stats
+            .get(k)
+            .map_or((f64::NAN, None), |x| (x.mean, x.ci95))
+    };
+    let (tp, tpc) = stat("total_produced");
+    let (ts, tsc) = stat("total_satisfied");
+    let (td, tdc) = stat("total_demand");
+    let _ = writeln!(
+        o,
+        "  {:<10} {:>18} {:>18} {:>18}\n",
+        "total",
+        pm(tp, tpc, 2),
+        pm(td, tdc, 2),
+        pm(ts, tsc, 2)
+    );
+    let _ = writeln!(
+        o,
+        "  satisfaction  {}   (sum min(Y, D) / sum D)",
+        pm(s.satisfaction, s.satisfaction_ci95, 4)
+    );
+    let _ = writeln!(
+        o,
+        "  bound         {}   (spec 7, realised downtime and demand)",
+        pm(s.bound, s.bound_ci95, 2)
+    );
+    let _ = writeln!(
+        o,
+        "  attainment    {}   (satisfied / bound)",
+        pm(s.attainment, s.attainment_ci95, 4)
+    );
+    let _ = writeln!(
+        o,
+        "  PPL           {}   (units lost at S_sc = {})",
+        pm(s.ppl, s.ppl_ci95, 2),
+        s.bottleneck
+    );
+    let _ = writeln!(
+        o,
+        "  reward        {}   (Eq. 6)",
+        pm(s.reward, s.reward_ci95, 1)
+    );
+    let _ = writeln!(
+        o,
+        "  decisions     {:.1} per episode, {:.1} events\n",
+        s.decisions, s.events
+    );
+    let _ = writeln!(
+        o,
+        "  {:<10} {:>7} {:>7} {:>7} {:>7} {:>7}   (mean fractions of time)",
+        "machine", "busy", "down", "starved", "blocked", "waiting"
+    );
+    for (j, m) in s.machines.iter().enumerate() {
+        let mark = if j == line.bottleneck { "  S_sc" } else { "" };
+        let _ = writeln!(
+            o,
+            "  {:<10} {:>7.3} {:>7.3} {:>7.3} {:>7.3} {:>7.3}{mark}",
+            m.name, m.busy, m.down, m.starved, m.blocked, m.waiting
+        );
+    }
+    let _ = writeln!(o, "\n  {:<10} {:>7} {:>7}", "robot", "busy", "travel");
+    for (r, x) in s.robots.iter().enumerate() {
+        let _ = writeln!(o, "  R{:<9} {:>7.3} {:>7.3}", r + 1, x.busy, x.travel);
+    }
+    let cpu = times.episodes_s + times.metrics_s;
+    let _ = writeln!(
+        o,
+        "\nwall {:.3} s, {} decisions, {:.0} decisions/s; CPU: {:.0}% simulating, {:.0}% in the bound LP",
+        s.wall_s.unwrap_or(f64::NAN),
+        s.total_decisions,
+        s.decisions_per_s.unwrap_or(f64::NAN),
+        100.0 * times.episodes_s / cpu,
+        100.0 * times.metrics_s / cpu,
+    );
+    o
+}
