@@ -6,7 +6,7 @@ use crate::env::ObsLayout;
 use crate::error::{Error, Result};
 use crate::line::Line;
 use rand::{Rng, SeedableRng};
-use safetensors::tensor::{Dtype, TensorView};
+use safetensors::tensor::Dtype;
 use safetensors::SafeTensors;
 use std::collections::{BTreeMap, HashMap};
 use std::io::Write;
@@ -542,7 +542,7 @@ fn read_f32(st: &SafeTensors<'_>, name: &str, file: &str) -> Result<(Vec<usize>,
 pub fn policy_bytes(meta: &PolicyMeta, tensors: &[PolicyTensors]) -> Result<Vec<u8>> {
     const SRC: &str = "<policy being written>";
     meta.check_consistent(SRC)?;
-    let mut raw: Vec<(String, Vec<usize>, Vec<u8>)> = Vec::with_capacity(tensors.len());
+    let mut raw: Vec<(&str, &PolicyTensors)> = Vec::with_capacity(tensors.len());
     for t in tensors {
         let n = t
             .shape
@@ -565,20 +565,47 @@ pub fn policy_bytes(meta: &PolicyMeta, tensors: &[PolicyTensors]) -> Result<Vec<
                 ),
             ));
         }
-        if raw.iter().any(|(name, _, _)| *name == t.name) {
+        if t.name == "__metadata__" || t.name.is_empty() {
+            return Err(meta_err(
+                SRC,
+                format!("tensor name {:?} is not allowed", t.name),
+            ));
+        }
+        if raw.iter().any(|(name, _)| *name == t.name) {
             return Err(meta_err(SRC, format!("tensor {} is given twice", t.name)));
         }
-        let bytes: Vec<u8> = t.data.iter().flat_map(|v| v.to_le_bytes()).collect();
-        raw.push((t.name.clone(), t.shape.clone(), bytes));
+        raw.push((t.name.as_str(), t));
     }
-    let mut views = Vec::with_capacity(raw.len());
-    for (name, shape, bytes) in &raw {
-        let v = TensorView::new(Dtype::F32, shape.clone(), bytes)
-            .map_err(|e| meta_err(SRC, format!("tensor {name}: {e}")))?;
-        views.push((name.as_str(), v));
+    // The header is written here rather than by `safetensors::serialize`,
+    // whose metadata is a HashMap: sorted keys make the bytes a function of
+    // the content alone (same policy, same file).
+    raw.sort_by(|a, b| a.0.cmp(b.0));
+    let mut header = serde_json::Map::new();
+    let meta_map: BTreeMap<String, String> = meta.to_map().into_iter().collect();
+    header.insert(
+        "__metadata__".to_string(),
+        serde_json::to_value(meta_map).map_err(|e| meta_err(SRC, e.to_string()))?,
+    );
+    let mut offset = 0usize;
+    for (name, t) in &raw {
+        let end = offset + 4 * t.data.len();
+        header.insert(
+            name.to_string(),
+            serde_json::json!({"dtype": "F32", "shape": t.shape, "data_offsets": [offset, end]}),
+        );
+        offset = end;
     }
-    let bytes = safetensors::serialize(views, Some(meta.to_map()))
-        .map_err(|e| meta_err(SRC, format!("cannot serialise: {e}")))?;
+    let mut head = serde_json::to_vec(&serde_json::Value::Object(header))
+        .map_err(|e| meta_err(SRC, format!("cannot serialise the header: {e}")))?;
+    head.resize(head.len().next_multiple_of(8), b' ');
+    let mut bytes = Vec::with_capacity(8 + head.len() + offset);
+    bytes.extend_from_slice(&(head.len() as u64).to_le_bytes());
+    bytes.extend_from_slice(&head);
+    for (_, t) in &raw {
+        for v in &t.data {
+            bytes.extend_from_slice(&v.to_le_bytes());
+        }
+    }
     parse(&bytes, SRC)?;
     Ok(bytes)
 }

@@ -437,6 +437,38 @@ mod tests {
     }
 
     #[test]
+    fn the_same_policy_gives_the_same_bytes() {
+        let line = case_study();
+        for (actor, algo) in [
+            (ActorKind::PerRobot, "maddpg"),
+            (ActorKind::Joint, "ddpg"),
+            (ActorKind::QShared, "dqn"),
+        ] {
+            let (mut meta, t) = random_policy(&line, algo, actor, ObsLayout::Paper, &[6], 9);
+            meta.extra.insert("zeta".into(), "1".into());
+            meta.extra.insert("alpha".into(), "2".into());
+            let a = policy_bytes(&meta, &t).expect("writes");
+            let mut rev = t.clone();
+            rev.reverse();
+            let b = policy_bytes(&meta.clone(), &rev).expect("writes");
+            assert!(
+                a == b,
+                "{} bytes depend on more than the content",
+                actor.name()
+            );
+            let (m2, t2) = random_policy(&line, algo, actor, ObsLayout::Paper, &[6], 9);
+            assert_eq!(
+                (m2.clone(), t2.clone()),
+                random_policy(&line, algo, actor, ObsLayout::Paper, &[6], 9)
+            );
+            assert_ne!(
+                t2,
+                random_policy(&line, algo, actor, ObsLayout::Paper, &[6], 10).1
+            );
+        }
+    }
+
+    #[test]
     fn extra_may_not_shadow_the_format_keys() {
         let line = case_study();
         let (mut meta, t) =
