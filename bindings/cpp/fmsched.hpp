@@ -1,0 +1,271 @@
+// fmsched.hpp: header-only C++17 wrapper of the fmsched C ABI (fmsched.h).
+//
+// Move-only RAII handles (Line, Sim, Policy) that free themselves, and
+// errors as exceptions (fmsched::Error) that carry the FmsStatus and the
+// library's message. Thread safety is the C ABI's: a Line and a Policy may be
+// used from many threads at once; a Sim from one thread at a time.
+//
+// SPDX-License-Identifier: MIT OR Apache-2.0
+#ifndef FMSCHED_HPP
+#define FMSCHED_HPP
+
+#include "fmsched.h"
+
+#include <cstddef>
+#include <cstdint>
+#include <exception>
+#include <functional>
+#include <memory>
+#include <stdexcept>
+#include <string>
+#include <string_view>
+#include <vector>
+
+namespace fmsched {
+
+/// A failed call: the status and this thread's last error message.
+class Error : public std::runtime_error {
+  public:
+    Error(FmsStatus status, const std::string &message)
+        : std::runtime_error(message), status_(status) {}
+    /// The status the C call returned.
+    FmsStatus status() const noexcept { return status_; }
+    /// Its name, e.g. "FMS_CONFIG_ERROR".
+    const char *status_name() const noexcept {
+        return fms_status_name(static_cast<int32_t>(status_));
+    }
+
+  private:
+    FmsStatus status_;
+};
+
+namespace detail {
+/// Throw fmsched::Error unless `status` is FMS_OK.
+inline void check(FmsStatus status) {
+    if (status != FMS_OK) {
+        throw Error(status, std::string(fms_status_name(static_cast<int32_t>(status))) + ": " +
+                                fms_last_error());
+    }
+}
+struct LineDeleter {
+    void operator()(FmsLine *p) const noexcept { fms_line_free(p); }
+};
+struct SimDeleter {
+    void operator()(FmsSim *p) const noexcept { fms_sim_free(p); }
+};
+struct PolicyDeleter {
+    void operator()(FmsPolicy *p) const noexcept { fms_policy_free(p); }
+};
+} // namespace detail
+
+/// The library's version string.
+inline std::string version() { return fms_version(); }
+
+/// A validated, immutable line. Move-only; shareable between threads by
+/// reference.
+class Line {
+  public:
+    /// Read, parse and validate a line file.
+    static Line from_file(const std::string &path) {
+        FmsLine *p = nullptr;
+        detail::check(fms_line_from_file(path.c_str(), &p));
+        return Line(p);
+    }
+    /// Parse and validate a line from YAML text.
+    static Line from_yaml(std::string_view yaml) {
+        FmsLine *p = nullptr;
+        detail::check(fms_line_from_yaml(yaml.data(), yaml.size(), &p));
+        return Line(p);
+    }
+    /// The sizes of its decision interface.
+    FmsLineInfo info() const {
+        FmsLineInfo out{};
+        detail::check(fms_line_info(raw(), &out));
+        return out;
+    }
+    /// Its name.
+    std::string name() const { return fms_line_name(raw()); }
+    /// The C handle (still owned by this object).
+    const FmsLine *raw() const noexcept { return p_.get(); }
+
+  private:
+    explicit Line(FmsLine *p) : p_(p) {}
+    std::unique_ptr<FmsLine, detail::LineDeleter> p_;
+};
+
+/// One episode of a line. Move-only; one thread at a time.
+class Sim {
+  public:
+    /// A simulator of `line` for episode `seed`, at its first epoch. It keeps
+    /// its own reference to the line.
+    Sim(const Line &line, std::uint64_t seed) {
+        FmsSim *p = nullptr;
+        detail::check(fms_sim_new(line.raw(), seed, &p));
+        p_.reset(p);
+        detail::check(fms_line_info(line.raw(), &info_));
+    }
+    /// Start a new episode with `seed`.
+    void reset(std::uint64_t seed) { detail::check(fms_sim_reset(raw(), seed)); }
+    /// The robots to decide at this epoch, in robot order.
+    std::vector<std::uint32_t> pending() const {
+        std::vector<std::uint32_t> out(info_.n_robots);
+        std::size_t n = 0;
+        detail::check(fms_sim_pending(raw(), out.data(), out.size(), &n));
+        out.resize(n);
+        return out;
+    }
+    /// Whether the shift has ended.
+    bool done() const {
+        std::uint8_t d = 0;
+        detail::check(fms_sim_done(raw(), &d));
+        return d != 0;
+    }
+    /// Seconds since the shift began.
+    double time_s() const {
+        double t = 0.0;
+        detail::check(fms_sim_time(raw(), &t));
+        return t;
+    }
+    /// `robot`'s observation in the extended layout.
+    std::vector<float> observe(std::uint32_t robot) const {
+        std::vector<float> out(info_.obs_len);
+        detail::check(fms_sim_observe(raw(), robot, out.data(), out.size()));
+        return out;
+    }
+    /// `robot`'s action mask (1 feasible, 0 not; the last entry is wait).
+    std::vector<std::uint8_t> action_mask(std::uint32_t robot) const {
+        std::vector<std::uint8_t> out(info_.n_actions);
+        detail::check(fms_sim_action_mask(raw(), robot, out.data(), out.size()));
+        return out;
+    }
+    /// Apply `action` for the pending `robot` (throws on an infeasible one).
+    void act(std::uint32_t robot, std::uint32_t action) {
+        detail::check(fms_sim_act(raw(), robot, action));
+    }
+    /// Run to the next epoch or the end of the shift.
+    FmsStep advance() {
+        FmsStep s{};
+        detail::check(fms_sim_advance(raw(), &s));
+        return s;
+    }
+    /// The sim's plant state; its pointers are valid until the sim changes.
+    FmsPlantState plant_state() const {
+        FmsPlantState s{};
+        detail::check(fms_sim_plant_state(raw(), &s));
+        return s;
+    }
+    /// The episode's metrics as JSON (see fms_sim_metrics_json).
+    std::string metrics_json() const {
+        std::size_t needed = 0;
+        FmsStatus st = fms_sim_metrics_json(raw(), nullptr, 0, &needed);
+        if (st != FMS_BUFFER_TOO_SMALL) detail::check(st);
+        std::string out(needed, '\0');
+        detail::check(fms_sim_metrics_json(raw(), out.data(), out.size(), &needed));
+        out.resize(needed - 1); // drop the NUL
+        return out;
+    }
+    /// The line's sizes.
+    const FmsLineInfo &info() const noexcept { return info_; }
+    /// The C handle (still owned by this object).
+    const FmsSim *raw() const noexcept { return p_.get(); }
+    FmsSim *raw() noexcept { return p_.get(); }
+
+  private:
+    std::unique_ptr<FmsSim, detail::SimDeleter> p_;
+    FmsLineInfo info_{};
+};
+
+/// A trained policy. Move-only; decisions may come from many threads.
+class Policy {
+  public:
+    /// Load and validate a policy file.
+    static Policy load(const std::string &path) {
+        FmsPolicy *p = nullptr;
+        detail::check(fms_policy_load(path.c_str(), &p));
+        return Policy(p);
+    }
+    /// Load and validate a policy from the bytes of a file (copied).
+    static Policy from_bytes(const std::uint8_t *bytes, std::size_t len) {
+        FmsPolicy *p = nullptr;
+        detail::check(fms_policy_load_bytes(bytes, len, &p));
+        return Policy(p);
+    }
+    /// What the file says about itself.
+    FmsPolicyInfo info() const {
+        FmsPolicyInfo out{};
+        detail::check(fms_policy_info(raw(), &out));
+        return out;
+    }
+    /// Throws unless the policy fits `line`.
+    void check_line(const Line &line) const {
+        detail::check(fms_policy_check_line(raw(), line.raw()));
+    }
+    /// The action for `robot` from its policy input and mask.
+    std::uint32_t decide(std::uint32_t robot, const std::vector<float> &obs,
+                         const std::vector<std::uint8_t> &mask) const {
+        std::uint32_t a = 0;
+        detail::check(fms_policy_decide(raw(), robot, obs.data(), obs.size(), mask.data(),
+                                        mask.size(), &a));
+        return a;
+    }
+    /// The action for `robot` in the sim's current epoch.
+    std::uint32_t decide_sim(const Sim &sim, std::uint32_t robot) const {
+        std::uint32_t a = 0;
+        detail::check(fms_policy_decide_sim(raw(), sim.raw(), robot, &a));
+        return a;
+    }
+    /// The task for `robot` in a plant state a gateway reports.
+    FmsAssignment decide_state(const Line &line, const FmsPlantState &state,
+                               std::uint32_t robot) const {
+        FmsAssignment a{};
+        detail::check(fms_policy_decide_state(raw(), line.raw(), &state, robot, &a));
+        return a;
+    }
+    /// The C handle (still owned by this object).
+    const FmsPolicy *raw() const noexcept { return p_.get(); }
+
+  private:
+    explicit Policy(FmsPolicy *p) : p_(p) {}
+    std::unique_ptr<FmsPolicy, detail::PolicyDeleter> p_;
+};
+
+/// Progress of a training run: return false to cancel.
+using Progress = std::function<bool(std::uint64_t episode, std::uint64_t episodes, double reward,
+                                    double satisfaction)>;
+
+/// Default training options (fms_train_options_default).
+inline FmsTrainOptions train_options() {
+    FmsTrainOptions o{};
+    detail::check(fms_train_options_default(&o));
+    return o;
+}
+
+/// Train a policy for `line` into `out_dir` (see fms_train). Throws Error
+/// with FMS_CANCELLED when `progress` returned false, FMS_UNSUPPORTED in a
+/// build without training. An exception thrown by `progress` cancels the
+/// run and is rethrown here.
+inline void train(const Line &line, const FmsTrainOptions &options, const std::string &out_dir,
+                  Progress progress = {}) {
+    struct Ctx {
+        Progress *f;
+        std::exception_ptr error;
+    } ctx{&progress, nullptr};
+    auto trampoline = [](void *user, std::uint64_t episode, std::uint64_t episodes,
+                         double reward, double satisfaction) -> std::int32_t {
+        auto *c = static_cast<Ctx *>(user);
+        try {
+            return (*c->f)(episode, episodes, reward, satisfaction) ? 0 : 1;
+        } catch (...) {
+            c->error = std::current_exception();
+            return 1;
+        }
+    };
+    FmsStatus st = fms_train(line.raw(), &options, progress ? +trampoline : nullptr, &ctx,
+                             out_dir.c_str());
+    if (ctx.error) std::rethrow_exception(ctx.error);
+    detail::check(st);
+}
+
+} // namespace fmsched
+
+#endif // FMSCHED_HPP
