@@ -313,6 +313,10 @@ pub struct Summary {
     /// `total_decisions / wall_s`.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub decisions_per_s: Option<f64>,
+    /// `total_decisions` over the CPU seconds spent in the episodes alone
+    /// (without the bound LP), per thread: the simulator's own speed.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub sim_decisions_per_s: Option<f64>,
     /// Threads used and where the CPU time went.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub threads: Option<usize>,
@@ -422,6 +426,7 @@ impl Summary {
             robots,
             wall_s: None,
             decisions_per_s: None,
+            sim_decisions_per_s: None,
             threads: None,
             times: None,
             stats,
@@ -434,6 +439,11 @@ impl Summary {
         self.wall_s = Some(wall_s);
         self.decisions_per_s = Some(if wall_s > 0.0 {
             self.total_decisions as f64 / wall_s
+        } else {
+            f64::NAN
+        });
+        self.sim_decisions_per_s = Some(if times.episodes_s > 0.0 {
+            self.total_decisions as f64 / times.episodes_s
         } else {
             f64::NAN
         });

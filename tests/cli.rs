@@ -201,7 +201,13 @@ fn simulate_json_has_every_field_with_sane_values() {
 #[test]
 fn thread_count_does_not_change_the_result() {
     let strip = |mut v: Value| {
-        for key in ["wall_s", "decisions_per_s", "threads", "times"] {
+        for key in [
+            "wall_s",
+            "decisions_per_s",
+            "sim_decisions_per_s",
+            "threads",
+            "times",
+        ] {
             assert!(v.as_object_mut().unwrap().remove(key).is_some(), "{key}");
         }
         v

@@ -87,11 +87,10 @@ pub fn random_line(seed: u64, index: u64) -> LineFile {
             *slot = rng.random_bool(0.5);
         }
     }
-    for j in 1..m - 1 {
-        if !(0..n_l).any(|l| on[l][j]) {
-            let l = rng.random_range(0..n_l);
-            on[l][j] = true;
-        }
+    let covered: Vec<bool> = (0..m).map(|j| on.iter().any(|route| route[j])).collect();
+    for (j, _) in covered.iter().enumerate().filter(|(_, &c)| !c) {
+        let l = rng.random_range(0..n_l);
+        on[l][j] = true;
     }
     let products: Vec<ProductSpec> = on
         .iter()

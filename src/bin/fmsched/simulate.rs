@@ -321,10 +321,12 @@ fn table(s: &Summary, line: &Line, times: RunTimes) -> String {
     let cpu = times.episodes_s + times.metrics_s;
     let _ = writeln!(
         o,
-        "\nwall {:.3} s, {} decisions, {:.0} decisions/s; CPU: {:.0}% simulating, {:.0}% in the bound LP",
+        "\nwall {:.3} s, {} decisions, {:.0} decisions/s ({:.0} per CPU second of simulation alone); \
+         CPU: {:.0}% simulating, {:.0}% in the bound LP",
         s.wall_s.unwrap_or(f64::NAN),
         s.total_decisions,
         s.decisions_per_s.unwrap_or(f64::NAN),
+        s.sim_decisions_per_s.unwrap_or(f64::NAN),
         100.0 * times.episodes_s / cpu,
         100.0 * times.metrics_s / cpu,
     );
