@@ -125,11 +125,11 @@ fn reference_forward(tensors: &[PolicyTensors], mlp: usize, input: &[f32]) -> Ve
     x
 }
 
+/// A raw tensor: name, dtype, shape, bytes.
+type RawTensor = (String, Dtype, Vec<usize>, Vec<u8>);
+
 /// Raw safetensors bytes from tensors of any dtype and a metadata map.
-fn raw_bytes(
-    tensors: &[(String, Dtype, Vec<usize>, Vec<u8>)],
-    meta: Option<HashMap<String, String>>,
-) -> Vec<u8> {
+fn raw_bytes(tensors: &[RawTensor], meta: Option<HashMap<String, String>>) -> Vec<u8> {
     let views: Vec<(String, TensorView<'_>)> = tensors
         .iter()
         .map(|(n, d, s, b)| (n.clone(), TensorView::new(*d, s.clone(), b).expect("view")))
@@ -142,10 +142,7 @@ fn f32_bytes(v: &[f32]) -> Vec<u8> {
 }
 
 /// The fixture as raw parts: tensors and the metadata map a valid file has.
-fn raw_parts() -> (
-    Vec<(String, Dtype, Vec<usize>, Vec<u8>)>,
-    HashMap<String, String>,
-) {
+fn raw_parts() -> (Vec<RawTensor>, HashMap<String, String>) {
     let bytes = bytes_of(ActorKind::PerRobot, ObsLayout::Extended);
     let st = safetensors::SafeTensors::deserialize(&bytes).expect("valid");
     let (_, header) = safetensors::SafeTensors::read_metadata(&bytes).expect("valid");
