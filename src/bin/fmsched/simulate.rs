@@ -103,7 +103,7 @@ impl Progress {
         let bar = enabled.then(|| {
             let bar = ProgressBar::with_draw_target(Some(len), ProgressDrawTarget::hidden());
             if let Ok(style) = ProgressStyle::with_template(
-                "{elapsed_precise} [{bar:40}] {pos}/{len} episodes, {per_sec}, eta {eta}",
+                "{elapsed_precise} [{bar:30}] {pos}/{len} episodes, {eta} left",
             ) {
                 bar.set_style(style.progress_chars("=> "));
             }
