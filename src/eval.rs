@@ -453,6 +453,35 @@ impl Summary {
     }
 }
 
+/// The paired difference `a - b` of a metric over episodes that ran with the
+/// same seeds (common random numbers: the same failures and orders), so the
+/// interval reflects the policies, not the luck of the draws. Errors when
+/// the two runs are not over the same seeds.
+pub fn paired(
+    a: &[EpisodeMetrics],
+    b: &[EpisodeMetrics],
+    metric: impl Fn(&EpisodeMetrics) -> f64,
+) -> Result<Stat> {
+    if a.len() != b.len() {
+        return Err(crate::error::Error::arg(
+            "episodes",
+            format!("paired comparison of {} and {} episodes", a.len(), b.len()),
+        ));
+    }
+    if let Some((x, y)) = a.iter().zip(b).find(|(x, y)| x.seed != y.seed) {
+        return Err(crate::error::Error::arg(
+            "episodes",
+            format!(
+                "paired comparison needs the same seeds, got {} and {}",
+                x.seed, y.seed
+            ),
+        ));
+    }
+    Ok(Stat::of(
+        a.iter().zip(b).map(|(x, y)| metric(x) - metric(y)),
+    ))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -522,6 +551,46 @@ mod tests {
         assert_eq!(s.total_decisions, total);
         let t = s.with_timing(2.0, 3, RunTimes::default());
         assert_eq!(t.decisions_per_s, Some(total as f64 / 2.0));
+    }
+
+    #[test]
+    fn paired_differences_are_tighter_than_unpaired() {
+        let line = case_study();
+        let fcfs = run_episodes(
+            &line,
+            || Ok(Rule::new(RuleKind::FcfsBacklog)),
+            30,
+            1,
+            2,
+            &|| {},
+        )
+        .unwrap();
+        let random =
+            run_episodes(&line, || Ok(Rule::new(RuleKind::Random)), 30, 1, 2, &|| {}).unwrap();
+        let total = |m: &EpisodeMetrics| m.satisfied.iter().sum::<f64>();
+        let d = paired(&fcfs, &random, total).unwrap();
+        let mean_a = Stat::of(fcfs.iter().map(total)).mean;
+        let mean_b = Stat::of(random.iter().map(total)).mean;
+        assert!((d.mean - (mean_a - mean_b)).abs() < 1e-9);
+        // Same failures and orders in each pair: the spread of the
+        // difference is below that of either policy alone.
+        let sd_a = Stat::of(fcfs.iter().map(total)).sd;
+        assert!(d.sd < sd_a, "paired sd {} vs {}", d.sd, sd_a);
+        // A policy against itself differs by exactly nothing.
+        let zero = paired(&fcfs, &fcfs, total).unwrap();
+        assert_eq!((zero.mean, zero.sd), (0.0, 0.0));
+        // Other seeds or lengths are refused.
+        let other = run_episodes(
+            &line,
+            || Ok(Rule::new(RuleKind::FcfsBacklog)),
+            30,
+            2,
+            2,
+            &|| {},
+        )
+        .unwrap();
+        assert!(paired(&fcfs, &other, total).is_err());
+        assert!(paired(&fcfs[..3], &fcfs, total).is_err());
     }
 
     #[test]

@@ -380,3 +380,46 @@ fn gen_lines_writes_valid_lines_deterministically() {
     ]);
     assert!(!o.status.success());
 }
+
+#[test]
+fn compare_pairs_policies_on_the_same_seeds() {
+    let o = fmsched(&[
+        "compare",
+        CASE,
+        "-p",
+        "fcfs-backlog,random,fcfs-backlog",
+        "-n",
+        "10",
+        "--seed",
+        "3",
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: Value = serde_json::from_str(&stdout(&o)).unwrap();
+    let policies = v["policies"].as_array().unwrap();
+    assert_eq!(policies.len(), 3);
+    // The same policy on the same seeds: identical means, zero difference.
+    assert_eq!(policies[0]["produced"], policies[2]["produced"]);
+    let paired = v["paired"].as_array().unwrap();
+    assert_eq!(paired.len(), 2);
+    assert_eq!(paired[1]["satisfied"]["mean"], 0.0);
+    assert_eq!(paired[1]["satisfied"]["sd"], 0.0);
+    // Against random the difference is the difference of the means.
+    let d = paired[0]["satisfied"]["mean"].as_f64().unwrap();
+    let total = |p: &Value| {
+        p["satisfied"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_f64().unwrap())
+            .sum::<f64>()
+    };
+    assert!((d - (total(&policies[1]) - total(&policies[0]))).abs() < 1e-9);
+    let o = fmsched(&["compare", CASE, "-p", "fcfs-backlog,nope", "-n", "2"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(
+        stderr(&o).contains("unknown policy \"nope\""),
+        "{}",
+        stderr(&o)
+    );
+}

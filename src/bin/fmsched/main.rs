@@ -4,9 +4,11 @@
 //!
 //! Exit codes: 0 success; 1 a run failed (I/O, the bound LP, an episode);
 //! 2 invalid input (a line file that does not parse or validate, a bad
-//! argument or policy file; clap's usage errors are 2 as well).
+//! argument or policy file; clap's usage errors are 2 as well); 130 a run
+//! stopped by Ctrl-C (`train`: what was saved is valid).
 
 mod check;
+mod compare;
 mod gen_lines;
 mod simulate;
 
@@ -35,6 +37,9 @@ enum Command {
     /// Run episodes of a line under a rule or a trained policy and print the
     /// means with 95% confidence intervals (Student t).
     Simulate(simulate::SimulateArgs),
+    /// Run several policies on the same seeds and print their means and the
+    /// paired differences against the first, with 95% intervals.
+    Compare(compare::CompareArgs),
     /// Write random valid lines drawn from the paper's ranges (spec section 8).
     GenLines(gen_lines::GenLinesArgs),
 }
@@ -64,6 +69,8 @@ fn exit_code(e: &fmsched::Error) -> u8 {
     use fmsched::Error as E;
     match e {
         E::Yaml { .. } | E::Config { .. } | E::InvalidArgument { .. } | E::Policy { .. } => 2,
+        // Stopped by Ctrl-C (what was saved is valid): the shell's SIGINT code.
+        E::Cancelled => 130,
         _ => 1,
     }
 }
@@ -73,6 +80,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Check(a) => check::run(a),
         Command::Simulate(a) => simulate::run(a),
+        Command::Compare(a) => compare::run(a),
         Command::GenLines(a) => gen_lines::run(a),
     };
     match result {

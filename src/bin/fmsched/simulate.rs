@@ -4,7 +4,7 @@
 use fmsched::eval::{self, RunTimes, Summary};
 use fmsched::line::Line;
 use fmsched::policy::neural::NeuralPolicy;
-use fmsched::{config, Error, Result, Rule, RuleKind};
+use fmsched::{config, EpisodeMetrics, Error, Result, Rule, RuleKind};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
@@ -45,12 +45,12 @@ pub struct SimulateArgs {
 }
 
 /// A policy named on the command line.
-enum Choice {
+pub(crate) enum Choice {
     Rule(RuleKind),
     Neural(NeuralPolicy),
 }
 
-fn known_rules() -> String {
+pub(crate) fn known_rules() -> String {
     RuleKind::ALL
         .iter()
         .map(|k| k.name())
@@ -58,7 +58,7 @@ fn known_rules() -> String {
         .join(", ")
 }
 
-fn resolve_policy(spec: &str, line: &Line) -> Result<Choice> {
+pub(crate) fn resolve_policy(spec: &str, line: &Line) -> Result<Choice> {
     if let Some(kind) = RuleKind::from_name(spec) {
         return Ok(Choice::Rule(kind));
     }
@@ -133,48 +133,88 @@ impl Progress {
     }
 }
 
-pub fn run(args: SimulateArgs) -> Result<()> {
-    let line = Arc::new(config::load_line(&args.line)?);
-    let choice = resolve_policy(&args.policy, &line)?;
-    let episodes = usize::try_from(args.episodes).map_err(|_| Error::InvalidArgument {
+/// A finished batch of episodes of one policy.
+pub(crate) struct Batch {
+    pub metrics: Vec<EpisodeMetrics>,
+    pub times: RunTimes,
+    pub wall_s: f64,
+    pub threads: usize,
+}
+
+/// `--episodes` and `--threads` as counts for this machine; the default
+/// thread count is the available cores.
+pub(crate) fn counts(episodes: u64, threads: Option<u64>) -> Result<(usize, usize)> {
+    let episodes = usize::try_from(episodes).map_err(|_| Error::InvalidArgument {
         name: "--episodes".into(),
-        message: format!("{} is too large for this machine", args.episodes),
+        message: format!("{episodes} is too large for this machine"),
     })?;
-    let threads = match args.threads {
-        Some(t) => t as usize,
+    let threads = match threads {
+        Some(t) => usize::try_from(t).unwrap_or(usize::MAX),
         None => std::thread::available_parallelism().map_or(1, |n| n.get()),
     }
     .min(episodes);
+    Ok((episodes, threads))
+}
+
+/// Run `episodes` episodes from `seed` of `line` under `choice`.
+pub(crate) fn run_batch(
+    line: &Arc<Line>,
+    choice: &Choice,
+    episodes: usize,
+    seed: u64,
+    threads: usize,
+    show_progress: bool,
+) -> Result<Batch> {
     let progress = Progress::new(
-        args.episodes,
-        !args.no_progress && std::io::stderr().is_terminal(),
+        episodes as u64,
+        show_progress && std::io::stderr().is_terminal(),
     );
     let tick = || progress.tick();
     let t0 = Instant::now();
-    let run = match &choice {
+    let run = match choice {
         Choice::Rule(kind) => {
             let kind = *kind;
             eval::run_episodes_timed(
-                &line,
+                line,
                 move || Ok(Rule::new(kind)),
                 episodes,
-                args.seed,
+                seed,
                 threads,
                 &tick,
             )
         }
-        Choice::Neural(policy) => eval::run_episodes_timed(
-            &line,
-            || Ok(policy.clone()),
-            episodes,
-            args.seed,
-            threads,
-            &tick,
-        ),
+        Choice::Neural(policy) => {
+            eval::run_episodes_timed(line, || Ok(policy.clone()), episodes, seed, threads, &tick)
+        }
     };
     let wall_s = t0.elapsed().as_secs_f64();
     progress.finish();
     let (metrics, times) = run?;
+    Ok(Batch {
+        metrics,
+        times,
+        wall_s,
+        threads,
+    })
+}
+
+pub fn run(args: SimulateArgs) -> Result<()> {
+    let line = Arc::new(config::load_line(&args.line)?);
+    let choice = resolve_policy(&args.policy, &line)?;
+    let (episodes, threads) = counts(args.episodes, args.threads)?;
+    let Batch {
+        metrics,
+        times,
+        wall_s,
+        threads,
+    } = run_batch(
+        &line,
+        &choice,
+        episodes,
+        args.seed,
+        threads,
+        !args.no_progress,
+    )?;
     let summary =
         Summary::new(&line, &args.policy, args.seed, &metrics).with_timing(wall_s, threads, times);
     if summary.bound_failures > 0 {
@@ -212,7 +252,7 @@ fn json(summary: &Summary, line_file: &Path) -> String {
     v.to_string()
 }
 
-fn pm(mean: f64, ci: Option<f64>, decimals: usize) -> String {
+pub(crate) fn pm(mean: f64, ci: Option<f64>, decimals: usize) -> String {
     match ci {
         Some(c) => format!("{mean:.decimals$} ± {c:.decimals$}"),
         None => format!("{mean:.decimals$}"),
