@@ -1,0 +1,586 @@
+//! The C ABI from C and C++: builds the library's cdylib and staticlib (the
+//! same profile and features as this test), compiles the example programs
+//! and `tests/c/abi_checks.c` with `-Wall -Wextra -Werror -pedantic`, runs
+//! them, checks their output against the Rust API on the same seeds, and
+//! runs the C programs under valgrind (skipped, with a notice, when valgrind
+//! is not installed).
+
+use fmsched::policy::neural::{random_policy, write_policy, ActorKind, NeuralPolicy};
+use fmsched::{config, eval, Line, ObsLayout, Sim};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::sync::{Arc, OnceLock};
+
+const C_FLAGS: &[&str] = &["-std=c11", "-Wall", "-Wextra", "-Werror", "-pedantic"];
+const CXX_FLAGS: &[&str] = &["-std=c++17", "-Wall", "-Wextra", "-Werror", "-pedantic"];
+
+fn root() -> &'static Path {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn case_study() -> PathBuf {
+    root().join("examples/lines/paper-case-study.yaml")
+}
+
+fn cc() -> String {
+    std::env::var("CC").unwrap_or_else(|_| "cc".into())
+}
+
+fn cxx() -> String {
+    std::env::var("CXX").unwrap_or_else(|_| "c++".into())
+}
+
+/// `target/<profile>`, where this test binary's `deps/` directory is.
+fn profile_dir() -> PathBuf {
+    let exe = std::env::current_exe().expect("the test's path");
+    exe.parent()
+        .and_then(Path::parent)
+        .expect("the test runs from target/<profile>/deps")
+        .to_path_buf()
+}
+
+/// A scratch directory of this test process, `target/c-abi/<pid>`; those
+/// of processes that have ended are removed first.
+fn work_dir() -> &'static Path {
+    static DIR: OnceLock<PathBuf> = OnceLock::new();
+    DIR.get_or_init(|| {
+        let base = profile_dir().parent().expect("target dir").join("c-abi");
+        if let Ok(entries) = std::fs::read_dir(&base) {
+            for e in entries.flatten() {
+                let name = e.file_name();
+                let stale = name
+                    .to_str()
+                    .and_then(|s| s.parse::<u32>().ok())
+                    .is_some_and(|pid| !Path::new(&format!("/proc/{pid}")).exists());
+                if stale {
+                    let _ = std::fs::remove_dir_all(e.path());
+                }
+            }
+        }
+        let d = base.join(std::process::id().to_string());
+        std::fs::create_dir_all(&d).expect("create the scratch directory");
+        d
+    })
+}
+
+fn show(out: &Output) -> String {
+    format!(
+        "status {:?}\n--- stdout\n{}\n--- stderr\n{}",
+        out.status.code(),
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    )
+}
+
+fn run_ok(cmd: &mut Command) -> String {
+    let out = cmd
+        .output()
+        .unwrap_or_else(|e| panic!("cannot run {cmd:?}: {e}"));
+    assert!(out.status.success(), "{cmd:?} failed: {}", show(&out));
+    String::from_utf8(out.stdout).expect("UTF-8 output")
+}
+
+/// Build the library (cdylib and staticlib) with the profile and features
+/// of this test and copy both into a private directory, so that builds by
+/// other processes in the same target directory cannot swap them under us.
+fn lib_dir() -> &'static Path {
+    static DIR: OnceLock<PathBuf> = OnceLock::new();
+    DIR.get_or_init(|| {
+        let profile_dir = profile_dir();
+        let target_dir = profile_dir.parent().expect("target dir");
+        let cargo = std::env::var("CARGO").unwrap_or_else(|_| env!("CARGO").to_string());
+        let mut cmd = Command::new(cargo);
+        cmd.current_dir(root())
+            .args(["build", "--lib", "--no-default-features"])
+            .arg("--target-dir")
+            .arg(target_dir);
+        if cfg!(feature = "train") {
+            cmd.args(["--features", "train"]);
+        }
+        match profile_dir.file_name().and_then(|s| s.to_str()) {
+            // `cargo test` builds the library with the test profile.
+            Some("debug") => cmd.args(["--profile", "test"]),
+            Some("release") => cmd.arg("--release"),
+            Some(other) => cmd.args(["--profile", other]),
+            None => panic!("no profile directory in {}", profile_dir.display()),
+        };
+        run_ok(&mut cmd);
+        let dir = work_dir().join("lib");
+        std::fs::create_dir_all(&dir).unwrap();
+        for name in ["libfmsched.so", "libfmsched.a"] {
+            let src = profile_dir.join(name);
+            std::fs::copy(&src, dir.join(name))
+                .unwrap_or_else(|e| panic!("copy {}: {e}", src.display()));
+        }
+        dir
+    })
+}
+
+/// The policy the programs use: the shipped one when it exists, else a
+/// random one written with the Rust API (the programs cannot tell).
+fn policy_path() -> &'static Path {
+    static P: OnceLock<PathBuf> = OnceLock::new();
+    P.get_or_init(|| {
+        let shipped = root().join("examples/policies/paper-case-study.safetensors");
+        if shipped.exists() {
+            return shipped;
+        }
+        let line = config::load_line(case_study()).unwrap();
+        let (meta, tensors) = random_policy(
+            &line,
+            "modified-maddpg",
+            ActorKind::PerRobot,
+            ObsLayout::Extended,
+            &[64, 64],
+            7,
+        );
+        let p = work_dir().join("fixture.safetensors");
+        write_policy(&p, &meta, &tensors).unwrap();
+        p
+    })
+}
+
+/// Compile `src` (relative to the crate) into `name`, linked against the
+/// shared library with an rpath to it.
+fn build(src: &str, name: &str) -> PathBuf {
+    let exe = work_dir().join(name);
+    let lib = lib_dir();
+    let cpp = src.ends_with(".cpp");
+    let mut cmd = Command::new(if cpp { cxx() } else { cc() });
+    cmd.args(if cpp { CXX_FLAGS } else { C_FLAGS })
+        .arg("-pthread")
+        .arg(format!("-I{}", root().join("include").display()))
+        .arg(format!("-I{}", root().join("bindings/cpp").display()))
+        .arg(root().join(src))
+        .arg(format!("-L{}", lib.display()))
+        .arg("-lfmsched")
+        .arg(format!("-Wl,-rpath,{}", lib.display()))
+        .arg("-o")
+        .arg(&exe);
+    run_ok(&mut cmd);
+    exe
+}
+
+/// `key v1 v2 ...` lines of a program's output.
+fn field(out: &str, key: &str) -> Vec<f64> {
+    let line = out
+        .lines()
+        .find(|l| l.split_whitespace().next() == Some(key))
+        .unwrap_or_else(|| panic!("no `{key}` line in:\n{out}"));
+    line.split_whitespace()
+        .skip(1)
+        .map(|v| {
+            v.parse::<f64>()
+                .unwrap_or_else(|e| panic!("`{key}`: {v:?}: {e}"))
+        })
+        .collect()
+}
+
+fn decisions_line(out: &str) -> (u64, u64, u64) {
+    let l = out
+        .lines()
+        .find(|l| l.starts_with("decisions "))
+        .unwrap_or_else(|| panic!("no decisions line in:\n{out}"));
+    let v: Vec<u64> = l
+        .split_whitespace()
+        .skip(1)
+        .step_by(2)
+        .map(|x| x.parse().unwrap())
+        .collect();
+    (v[0], v[1], v[2])
+}
+
+fn rust_policy_episode(seed: u64) -> fmsched::EpisodeMetrics {
+    let line = Arc::new(config::load_line(case_study()).unwrap());
+    let mut policy = NeuralPolicy::load(policy_path()).unwrap();
+    let mut sim = Sim::new(line, seed);
+    let mut mask = Vec::new();
+    eval::run_episode(&mut sim, &mut policy, seed, &mut mask).unwrap();
+    sim.metrics()
+}
+
+#[test]
+fn headers_compile_on_their_own() {
+    let h = root().join("include/fmsched.h");
+    let hpp = root().join("bindings/cpp/fmsched.hpp");
+    let inc = format!("-I{}", root().join("include").display());
+    run_ok(
+        Command::new(cc())
+            .args(C_FLAGS)
+            .args(["-fsyntax-only", "-x", "c"])
+            .arg(&h),
+    );
+    // Also as C89-compatible declarations would need stdint: C99 is enough.
+    run_ok(
+        Command::new(cc())
+            .args(["-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic"])
+            .args(["-fsyntax-only", "-x", "c"])
+            .arg(&h),
+    );
+    run_ok(
+        Command::new(cxx())
+            .args(CXX_FLAGS)
+            .args(["-fsyntax-only", "-x", "c++"])
+            .arg(&h),
+    );
+    run_ok(
+        Command::new(cxx())
+            .args(CXX_FLAGS)
+            .args(["-fsyntax-only", "-x", "c++"])
+            .arg(&inc)
+            .arg(&hpp),
+    );
+}
+
+#[test]
+fn gateway_c_answers_as_the_rust_api() {
+    let exe = build("examples/c/gateway.c", "gateway");
+    for seed in [1u64, 5] {
+        let out = run_ok(
+            Command::new(&exe)
+                .arg(case_study())
+                .arg(policy_path())
+                .arg(seed.to_string()),
+        );
+        let (decisions, tasks, agree) = decisions_line(&out);
+        assert_eq!(
+            agree, decisions,
+            "decide_state and decide_sim disagree:\n{out}"
+        );
+        assert!(tasks > 0 && tasks <= decisions, "{out}");
+        let produced = field(&out, "produced");
+        let production = field(&out, "production")[0];
+        let satisfaction = field(&out, "satisfaction")[0];
+        assert!(production > 0.0, "{out}");
+        assert!((0.0..=1.0).contains(&satisfaction), "{out}");
+        let m = rust_policy_episode(seed);
+        assert_eq!(produced, m.produced, "seed {seed}:\n{out}");
+        assert_eq!(field(&out, "demand"), m.demand, "seed {seed}");
+        assert_eq!(decisions, m.decisions, "seed {seed}");
+        assert!(
+            (satisfaction - m.satisfaction).abs() < 1e-6,
+            "{satisfaction} vs {}",
+            m.satisfaction
+        );
+    }
+}
+
+#[test]
+fn gateway_cpp_answers_as_the_c_gateway() {
+    let c = build("examples/c/gateway.c", "gateway_for_cpp");
+    let cpp = build("examples/cpp/gateway.cpp", "gateway_cpp");
+    let args = |cmd: &mut Command| {
+        cmd.arg(case_study()).arg(policy_path()).arg("3");
+    };
+    let mut a = Command::new(&c);
+    args(&mut a);
+    let mut b = Command::new(&cpp);
+    args(&mut b);
+    let (out_c, out_cpp) = (run_ok(&mut a), run_ok(&mut b));
+    assert_eq!(out_c, out_cpp);
+    assert!(field(&out_cpp, "production")[0] > 0.0);
+}
+
+#[test]
+fn cpp_wrapper_throws_with_status_and_message() {
+    let src = work_dir().join("throws.cpp");
+    std::fs::write(
+        &src,
+        r#"#include "fmsched.hpp"
+#include <cstdio>
+#include <cstring>
+#include <utility>
+int main() {
+    int ok = 0;
+    try {
+        fmsched::Line::from_yaml("name: x\nmachines: [\n");
+    } catch (const fmsched::Error &e) {
+        ok += e.status() == FMS_CONFIG_ERROR && std::strstr(e.what(), "line ") != nullptr;
+    }
+    try {
+        fmsched::Policy::load("/nonexistent.safetensors");
+    } catch (const fmsched::Error &e) {
+        ok += e.status() == FMS_IO_ERROR;
+    }
+    auto line = fmsched::Line::from_file(CASE_STUDY);
+    fmsched::Line moved = std::move(line);
+    fmsched::Sim sim(moved, 1);
+    try {
+        sim.act(99, 0);
+    } catch (const fmsched::Error &e) {
+        ok += e.status() == FMS_INVALID_ARGUMENT && std::strstr(e.what(), "robot") != nullptr;
+    }
+    ok += !sim.metrics_json().empty() && sim.metrics_json().front() == '{';
+    ok += sim.pending().size() > 0 && sim.observe(sim.pending()[0]).size() == moved.info().obs_len;
+    std::printf("%d\n", ok);
+    return ok == 5 ? 0 : 1;
+}
+"#,
+    )
+    .unwrap();
+    let exe = work_dir().join("throws");
+    let lib = lib_dir();
+    run_ok(
+        Command::new(cxx())
+            .args(CXX_FLAGS)
+            .arg(format!("-DCASE_STUDY=\"{}\"", case_study().display()))
+            .arg(format!("-I{}", root().join("include").display()))
+            .arg(format!("-I{}", root().join("bindings/cpp").display()))
+            .arg(&src)
+            .arg(format!("-L{}", lib.display()))
+            .arg("-lfmsched")
+            .arg(format!("-Wl,-rpath,{}", lib.display()))
+            .arg("-o")
+            .arg(&exe),
+    );
+    assert_eq!(run_ok(&mut Command::new(&exe)).trim(), "5");
+}
+
+/// The C rule of `examples/c/simulate.c`, in Rust.
+fn downstream_first(line: &Line, obs: &[f32], mask: &[bool]) -> usize {
+    let (m, nl) = (line.n_machines(), line.n_products());
+    let lp1 = nl + 1;
+    let backlog = &obs[m + m * nl + 5 * m + (m - 1) * nl..];
+    for j in (0..m).rev() {
+        let row = &mask[j * lp1..(j + 1) * lp1];
+        let mut best: Option<usize> = None;
+        for l in 0..nl {
+            if row[l] && best.is_none_or(|b| backlog[l] > backlog[b]) {
+                best = Some(l);
+            }
+        }
+        if let Some(l) = best {
+            return j * lp1 + l;
+        }
+        if row[nl] {
+            return j * lp1 + nl;
+        }
+    }
+    line.n_actions() - 1
+}
+
+#[test]
+fn simulate_c_matches_the_same_rule_in_rust() {
+    let exe = build("examples/c/simulate.c", "simulate");
+    let seed = 4u64;
+    let out = run_ok(Command::new(&exe).arg(case_study()).arg(seed.to_string()));
+    let json = out
+        .lines()
+        .find_map(|l| l.strip_prefix("metrics "))
+        .unwrap_or_else(|| panic!("no metrics line:\n{out}"));
+    let c: serde_json::Value = serde_json::from_str(json).expect("the metrics are JSON");
+
+    let line = Arc::new(config::load_line(case_study()).unwrap());
+    let mut sim = Sim::new(line.clone(), seed);
+    let mut obs = vec![0.0f32; ObsLayout::Extended.len(&line)];
+    let mut mask = vec![false; line.n_actions()];
+    while !sim.done() {
+        for k in 0..sim.pending().len() {
+            let r = sim.pending()[k] as usize;
+            sim.observe(r, ObsLayout::Extended, &mut obs);
+            sim.action_mask(r, &mut mask);
+            sim.act(r, downstream_first(&line, &obs, &mask)).unwrap();
+        }
+        sim.advance();
+    }
+    let m = sim.metrics();
+    let rust: serde_json::Value = serde_json::to_value(&m).unwrap();
+    assert_eq!(c["line"], "paper-case-study");
+    for key in [
+        "seed",
+        "produced",
+        "demand",
+        "satisfied",
+        "decisions",
+        "events",
+    ] {
+        assert_eq!(c[key], rust[key], "metrics field {key}");
+    }
+    // Sums of floats: equal up to rounding (the library under test may be
+    // a later build of the same source than this test's own copy).
+    for key in ["satisfaction", "reward", "ppl"] {
+        let (a, b) = (c[key].as_f64().unwrap(), rust[key].as_f64().unwrap());
+        assert!(
+            (a - b).abs() <= 1e-9 * (1.0 + b.abs()),
+            "metrics field {key}: {a} vs {b}"
+        );
+    }
+    assert_eq!(
+        c["downtime_s"].as_array().map(Vec::len),
+        Some(line.n_machines())
+    );
+    assert!(field(&out, "production")[0] > 0.0);
+    let s = field(&out, "satisfaction")[0];
+    assert!((s - m.satisfaction).abs() < 1e-6 && (0.0..=1.0).contains(&s));
+}
+
+/// The system libraries a program linked with `libfmsched.a` needs (what
+/// `fmsched.pc.in`'s `Libs.private` lists for this build).
+fn static_libs() -> Vec<&'static str> {
+    let mut v = Vec::new();
+    if cfg!(feature = "train") {
+        // The training plots (plotters) render text through fontconfig.
+        v.extend(["-lfontconfig", "-lfreetype"]);
+    }
+    v.extend([
+        "-lgcc_s",
+        "-lutil",
+        "-lrt",
+        "-lpthread",
+        "-lm",
+        "-ldl",
+        "-lc",
+    ]);
+    v
+}
+
+#[test]
+fn simulate_links_against_the_static_library() {
+    let dynamic = build("examples/c/simulate.c", "simulate_dyn");
+    let exe = work_dir().join("simulate_static");
+    run_ok(
+        Command::new(cc())
+            .args(C_FLAGS)
+            .arg(format!("-I{}", root().join("include").display()))
+            .arg(root().join("examples/c/simulate.c"))
+            .arg(lib_dir().join("libfmsched.a"))
+            .arg("-Wl,--gc-sections")
+            .args(static_libs())
+            .arg("-o")
+            .arg(&exe),
+    );
+    let a = run_ok(Command::new(&exe).arg(case_study()).arg("2"));
+    let b = run_ok(Command::new(&dynamic).arg(case_study()).arg("2"));
+    assert_eq!(a, b);
+}
+
+#[test]
+fn c_negative_and_thread_checks() {
+    let exe = build("tests/c/abi_checks.c", "abi_checks");
+    let out = run_ok(Command::new(&exe).arg(case_study()).arg(policy_path()));
+    assert!(out.contains(", 0 failed"), "{out}");
+    let n: usize = out
+        .split_whitespace()
+        .nth(1)
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(0);
+    assert!(n > 100, "too few checks ran: {out}");
+}
+
+#[test]
+fn bench_program_runs() {
+    let exe = build("examples/c/bench_decide.c", "bench_decide");
+    let out = run_ok(
+        Command::new(&exe)
+            .arg(case_study())
+            .arg(policy_path())
+            .arg("2000"),
+    );
+    let median = field(&out, "median_us")[0];
+    let p99 = field(&out, "p99_us")[0];
+    assert!(median >= 0.0 && p99 >= median, "{out}");
+}
+
+#[test]
+fn pkg_config_file_compiles_and_links_the_gateway() {
+    if Command::new("pkg-config")
+        .arg("--version")
+        .output()
+        .is_err()
+    {
+        eprintln!("NOTICE: pkg-config not found; the pkg-config check is skipped");
+        return;
+    }
+    // An install tree: <prefix>/include, <prefix>/lib, <prefix>/lib/pkgconfig.
+    let prefix = work_dir().join("prefix");
+    let pc_dir = prefix.join("lib/pkgconfig");
+    std::fs::create_dir_all(&pc_dir).unwrap();
+    std::fs::create_dir_all(prefix.join("include")).unwrap();
+    std::fs::copy(
+        root().join("include/fmsched.h"),
+        prefix.join("include/fmsched.h"),
+    )
+    .unwrap();
+    std::fs::copy(
+        lib_dir().join("libfmsched.so"),
+        prefix.join("lib/libfmsched.so"),
+    )
+    .unwrap();
+    let template = std::fs::read_to_string(root().join("fmsched.pc.in")).unwrap();
+    let pc = template
+        .replace("@PREFIX@", &prefix.display().to_string())
+        .replace("@VERSION@", env!("CARGO_PKG_VERSION"))
+        .replace("@LIBS_PRIVATE@", &static_libs().join(" "));
+    std::fs::write(pc_dir.join("fmsched.pc"), pc).unwrap();
+    let flags = run_ok(
+        Command::new("pkg-config")
+            .env("PKG_CONFIG_PATH", &pc_dir)
+            .args(["--cflags", "--libs", "fmsched"]),
+    );
+    let exe = work_dir().join("gateway_pc");
+    run_ok(
+        Command::new(cc())
+            .args(C_FLAGS)
+            .arg(root().join("examples/c/gateway.c"))
+            .args(flags.split_whitespace())
+            .arg(format!("-Wl,-rpath,{}", prefix.join("lib").display()))
+            .arg("-o")
+            .arg(&exe),
+    );
+    let out = run_ok(Command::new(&exe).arg(case_study()).arg(policy_path()));
+    assert!(field(&out, "production")[0] > 0.0);
+}
+
+fn valgrind_available() -> bool {
+    match Command::new("valgrind").arg("--version").output() {
+        Ok(o) if o.status.success() => true,
+        _ => {
+            eprintln!(
+                "NOTICE: valgrind not found; the leak and invalid-access checks are skipped \
+                 (install valgrind to run them)"
+            );
+            false
+        }
+    }
+}
+
+fn valgrind(exe: &Path, args: &[&std::ffi::OsStr]) {
+    let out = Command::new("valgrind")
+        .args([
+            "--error-exitcode=97",
+            "--leak-check=full",
+            "--show-leak-kinds=definite,indirect,possible",
+            "--errors-for-leak-kinds=definite,indirect,possible",
+            "--quiet",
+        ])
+        .arg(exe)
+        .args(args)
+        .output()
+        .expect("run valgrind");
+    assert!(
+        out.status.success(),
+        "valgrind found a problem in {}: {}",
+        exe.display(),
+        show(&out)
+    );
+}
+
+#[test]
+fn c_programs_are_clean_under_valgrind() {
+    if !valgrind_available() {
+        return;
+    }
+    let line = case_study();
+    let policy = policy_path();
+    let gateway = build("examples/c/gateway.c", "gateway_vg");
+    valgrind(
+        &gateway,
+        &[line.as_os_str(), policy.as_os_str(), "2".as_ref()],
+    );
+    let simulate = build("examples/c/simulate.c", "simulate_vg");
+    valgrind(&simulate, &[line.as_os_str(), "2".as_ref()]);
+    let checks = build("tests/c/abi_checks.c", "abi_checks_vg");
+    valgrind(&checks, &[line.as_os_str(), policy.as_os_str()]);
+    let cpp = build("examples/cpp/gateway.cpp", "gateway_cpp_vg");
+    valgrind(&cpp, &[line.as_os_str(), policy.as_os_str(), "2".as_ref()]);
+}
