@@ -7,9 +7,20 @@
 //! resume), `curve.csv` and `curve.png` into an output directory, every file
 //! atomically. See `docs/learning.md` for the algorithms and the defaults.
 
+mod agent;
+mod checkpoint;
+mod curve;
+mod ddpg;
+mod dqn;
 mod hyper;
+mod maddpg;
+mod nets;
+mod replay;
+mod trainer;
+mod transfer;
 
-pub use hyper::HyperParams;
+pub use hyper::{HyperParams, KEYS as HYPER_KEYS};
+pub use trainer::episode_seed;
 
 use crate::env::ObsLayout;
 use crate::error::{Error, Result};
@@ -113,6 +124,74 @@ pub fn train(
     out_dir: &Path,
     progress: &mut dyn FnMut(&EpisodeReport) -> bool,
 ) -> Result<TrainSummary> {
-    let _ = (line, opts, out_dir, progress);
-    Err(Error::Train("training is being implemented".into()))
+    // candle reads RAYON_NUM_THREADS at every matmul; at these sizes one
+    // thread per network is faster (docs/learning.md). Respect a user's choice.
+    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
+        std::env::set_var("RAYON_NUM_THREADS", "1");
+    }
+    if opts.episodes == 0 {
+        return Err(Error::arg("episodes", "must be at least 1"));
+    }
+    if opts.resume && opts.init.is_some() {
+        return Err(Error::arg(
+            "init",
+            "--init starts a new run; it cannot be combined with --resume",
+        ));
+    }
+    std::fs::create_dir_all(out_dir).map_err(|e| Error::io(out_dir.display(), e))?;
+    let mut t = trainer::Trainer::new(line, opts.algo, opts.obs, &opts.hyper, opts.seed)?;
+    let ckpt = out_dir.join("checkpoint.safetensors");
+    let mut transferred = Vec::new();
+    if opts.resume {
+        if !ckpt.exists() {
+            return Err(Error::arg(
+                "resume",
+                format!("{} does not exist: nothing to resume", ckpt.display()),
+            ));
+        }
+        t.restore(&ckpt)?;
+    } else if let Some(init) = &opts.init {
+        transferred = transfer::transfer(t.learner.as_mut(), init)?;
+    }
+    let summary = |t: &trainer::Trainer, transferred: Vec<String>| TrainSummary {
+        episodes_done: t.episode,
+        policy_path: out_dir.join("policy.safetensors"),
+        checkpoint_path: ckpt.clone(),
+        curve_csv: out_dir.join("curve.csv"),
+        curve_png: out_dir.join("curve.png"),
+        transferred,
+        updates: t.updates,
+    };
+    let mut saved_at = usize::MAX;
+    while t.episode < opts.episodes {
+        let u0 = t.updates;
+        let w0 = t.wall_s();
+        let row = t.run_episode()?;
+        let dt = (row.wall_s - w0).max(1e-9);
+        let report = EpisodeReport {
+            episode: row.episode,
+            episodes: opts.episodes,
+            reward: row.reward,
+            satisfaction: row.satisfaction,
+            produced: row.produced.clone(),
+            updates: row.updates,
+            updates_per_s: (row.updates - u0) as f64 / dt,
+            wall_s: row.wall_s,
+        };
+        t.curve.push(row);
+        if t.episode % opts.hyper.checkpoint_every == 0 || t.episode == opts.episodes {
+            t.save(out_dir)?;
+            saved_at = t.episode;
+        }
+        if !progress(&report) {
+            if saved_at != t.episode {
+                t.save(out_dir)?;
+            }
+            return Err(Error::Cancelled);
+        }
+    }
+    if saved_at != t.episode {
+        t.save(out_dir)?;
+    }
+    Ok(summary(&t, transferred))
 }

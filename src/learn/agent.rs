@@ -1,0 +1,126 @@
+//! What every algorithm provides to the trainer, and helpers shared by them.
+
+use super::nets::{masked_argmax, Adam, CResult, MASK_NEG};
+use super::replay::Batch;
+use candle_core::{Device, Tensor, Var};
+use rand_chacha::ChaCha8Rng;
+
+/// Sizes of one line's learning problem.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) struct Dims {
+    /// Robots.
+    pub(crate) k: usize,
+    /// One robot's observation.
+    pub(crate) o: usize,
+    /// Actions per robot.
+    pub(crate) a: usize,
+    /// Global state.
+    pub(crate) s: usize,
+    /// Demand input.
+    pub(crate) d: usize,
+}
+
+/// The layout of the actor in the policy file.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Shape {
+    /// `actor.{k}`: robot k's observation -> its logits.
+    PerRobot,
+    /// `actor.0`: all observations -> one head of logits per robot.
+    Joint,
+    /// `actor.0`: `[one-hot robot, observation]` -> Q values.
+    QShared,
+}
+
+/// Losses of one update, for tests and logs.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub(crate) struct Losses {
+    pub(crate) critic: f32,
+    pub(crate) actor: f32,
+}
+
+/// A learning algorithm's networks and update rule.
+pub(crate) trait Learner: Send {
+    /// The actor layout it writes.
+    fn shape(&self) -> Shape;
+    /// The policy's action for `robot` at its turn, with exploration when
+    /// `explore`: `obs_all` holds every robot's current observation in robot
+    /// order, `mask` the robot's feasible actions.
+    fn act(
+        &self,
+        robot: usize,
+        obs_all: &[f32],
+        mask: &[bool],
+        explore: bool,
+        rng: &mut ChaCha8Rng,
+    ) -> CResult<usize>;
+    /// The actor's raw output for `robot` (its logits, or Q values), as the
+    /// policy file's light path computes them.
+    fn actor_output(&self, robot: usize, obs_all: &[f32]) -> CResult<Vec<f32>>;
+    /// One gradient update on `batch`.
+    fn update(&mut self, batch: &Batch, rng: &mut ChaCha8Rng) -> CResult<Losses>;
+    /// The actor parameters written to the policy file (`actor.*`).
+    fn actor_params(&self) -> Vec<(String, Var)>;
+    /// Every network parameter, online and target, by unique name.
+    fn all_params(&self) -> Vec<(String, Var)>;
+    /// The optimizers.
+    fn optimizers(&self) -> Vec<&Adam>;
+    fn optimizers_mut(&mut self) -> Vec<&mut Adam>;
+    /// Copy every online network into its target.
+    fn sync_targets(&mut self) -> CResult<()>;
+}
+
+/// A `[n, w]` tensor from row-major data.
+pub(crate) fn t2(v: &[f32], n: usize, w: usize) -> CResult<Tensor> {
+    Tensor::from_slice(v, (n, w), &Device::Cpu)
+}
+
+/// 0 for feasible, [`MASK_NEG`] for infeasible, from a 0/1 mask.
+pub(crate) fn mask_neg(mask01: &[f32], n: usize, a: usize) -> CResult<Tensor> {
+    let v: Vec<f32> = mask01
+        .iter()
+        .map(|&m| if m > 0.5 { 0.0 } else { MASK_NEG })
+        .collect();
+    Tensor::from_vec(v, (n, a), &Device::Cpu)
+}
+
+/// Masked argmax of each row of `values [n, a]` under a 0/1 mask.
+pub(crate) fn masked_argmax_rows(values: &Tensor, mask01: &[f32], a: usize) -> CResult<Vec<usize>> {
+    let v = values.to_vec2::<f32>()?;
+    Ok(v.iter()
+        .enumerate()
+        .map(|(r, row)| masked_argmax(row, |i| mask01[r * a + i] > 0.5))
+        .collect())
+}
+
+/// Sample from `softmax(logits / temp)` over the feasible actions (the
+/// Gumbel-max trick), or the masked argmax without exploration.
+pub(crate) fn pick(
+    logits: &[f32],
+    mask: &[bool],
+    explore: bool,
+    temp: f64,
+    rng: &mut ChaCha8Rng,
+) -> usize {
+    if !explore {
+        return masked_argmax(logits, |i| mask[i]);
+    }
+    let g = super::nets::gumbel(logits.len(), rng);
+    let z: Vec<f32> = logits
+        .iter()
+        .zip(&g)
+        .map(|(&l, &g)| l / temp as f32 + g)
+        .collect();
+    masked_argmax(&z, |i| mask[i])
+}
+
+/// The scaled reward and `1 - done` as `[n, 1]` tensors.
+pub(crate) fn reward_notdone(b: &Batch, scale: f64) -> CResult<(Tensor, Tensor)> {
+    let r: Vec<f32> = b.reward.iter().map(|&r| r * scale as f32).collect();
+    let nd: Vec<f32> = b.done.iter().map(|&d| 1.0 - d).collect();
+    Ok((t2(&r, b.n, 1)?, t2(&nd, b.n, 1)?))
+}
+
+/// A scalar tensor's value.
+pub(crate) fn scalar(t: &Tensor) -> CResult<f32> {
+    t.to_scalar::<f32>()
+}

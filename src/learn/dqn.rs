@@ -1,0 +1,133 @@
+//! DQN: one Q network answers for whichever robot is asked; its input is the
+//! robot's one-hot identity followed by its observation, its output one Q
+//! value per action. Behaviour is masked epsilon-greedy (the trainer draws
+//! the uniform feasible task); targets are double-DQN: the online network
+//! picks the masked argmax at the next state, the target network values it.
+//! Every sampled epoch contributes one row per robot.
+
+use super::agent::{
+    masked_argmax_rows, pick, reward_notdone, scalar, t2, Dims, Learner, Losses, Shape,
+};
+use super::hyper::HyperParams;
+use super::nets::{hard_update, one_hot, soft_update, Adam, CResult, Mlp};
+use super::replay::Batch;
+use candle_core::{Tensor, Var};
+use rand_chacha::ChaCha8Rng;
+
+pub(crate) struct Dqn {
+    dims: Dims,
+    h: HyperParams,
+    net: Mlp,
+    target: Mlp,
+    opt: Adam,
+}
+
+impl Dqn {
+    pub(crate) fn new(dims: Dims, h: &HyperParams, rng: &mut ChaCha8Rng) -> CResult<Dqn> {
+        let net = Mlp::new(dims.k + dims.o, &h.hidden, dims.a, rng)?;
+        Ok(Dqn {
+            dims,
+            h: h.clone(),
+            target: net.deep_clone()?,
+            opt: Adam::new("actor.0", net.params("actor.0"), h.actor_lr, h.grad_clip),
+            net,
+        })
+    }
+
+    /// Rows `[one-hot k, o_k]` for every robot k, robot-major: `[k * n, k + o]`.
+    fn rows(&self, n: usize, obs: &[Vec<f32>]) -> CResult<Tensor> {
+        let dm = self.dims;
+        let mut parts = Vec::with_capacity(dm.k);
+        for (k, o) in obs.iter().enumerate() {
+            let id = one_hot(&vec![k; n], dm.k)?;
+            parts.push(Tensor::cat(&[id, t2(o, n, dm.o)?], 1)?);
+        }
+        Tensor::cat(&parts, 0)
+    }
+}
+
+impl Learner for Dqn {
+    fn shape(&self) -> Shape {
+        Shape::QShared
+    }
+
+    fn act(
+        &self,
+        robot: usize,
+        obs_all: &[f32],
+        mask: &[bool],
+        _explore: bool,
+        rng: &mut ChaCha8Rng,
+    ) -> CResult<usize> {
+        let q = self.actor_output(robot, obs_all)?;
+        Ok(pick(&q, mask, false, 1.0, rng))
+    }
+
+    fn actor_output(&self, robot: usize, obs_all: &[f32]) -> CResult<Vec<f32>> {
+        let dm = self.dims;
+        let mut x = vec![0.0f32; dm.k + dm.o];
+        x[robot] = 1.0;
+        x[dm.k..].copy_from_slice(&obs_all[robot * dm.o..(robot + 1) * dm.o]);
+        self.net
+            .forward(&t2(&x, 1, dm.k + dm.o)?)?
+            .flatten_all()?
+            .to_vec1::<f32>()
+    }
+
+    fn update(&mut self, b: &Batch, _rng: &mut ChaCha8Rng) -> CResult<Losses> {
+        let dm = self.dims;
+        let n = b.n;
+        let x = self.rows(n, &b.obs)?;
+        let nx = self.rows(n, &b.next_obs)?;
+        let (r, notdone) = reward_notdone(b, self.h.reward_scale)?;
+        let r = Tensor::cat(&vec![r; dm.k], 0)?;
+        let notdone = Tensor::cat(&vec![notdone; dm.k], 0)?;
+        let next_mask: Vec<f32> = b.next_mask.concat();
+        let best = masked_argmax_rows(&self.net.forward(&nx)?, &next_mask, dm.a)?;
+        let q_next = self
+            .target
+            .forward(&nx)?
+            .mul(&one_hot(&best, dm.a)?)?
+            .sum_keepdim(1)?
+            .detach();
+        let y = r
+            .add(&q_next.mul(&notdone)?.affine(self.h.gamma, 0.0)?)?
+            .detach();
+        let acts: Vec<usize> = b.act.concat();
+        let q = self
+            .net
+            .forward(&x)?
+            .mul(&one_hot(&acts, dm.a)?)?
+            .sum_keepdim(1)?;
+        let loss = q.sub(&y)?.sqr()?.mean_all()?;
+        let l = scalar(&loss)?;
+        self.opt.step(&loss.backward()?)?;
+        soft_update(&self.net.params("q"), &self.target.params("q"), self.h.tau)?;
+        Ok(Losses {
+            critic: l,
+            actor: l,
+        })
+    }
+
+    fn actor_params(&self) -> Vec<(String, Var)> {
+        self.net.params("actor.0")
+    }
+
+    fn all_params(&self) -> Vec<(String, Var)> {
+        let mut out = self.net.params("actor.0");
+        out.extend(self.target.params("target_actor.0"));
+        out
+    }
+
+    fn optimizers(&self) -> Vec<&Adam> {
+        vec![&self.opt]
+    }
+
+    fn optimizers_mut(&mut self) -> Vec<&mut Adam> {
+        vec![&mut self.opt]
+    }
+
+    fn sync_targets(&mut self) -> CResult<()> {
+        hard_update(&self.net.params("q"), &self.target.params("q"))
+    }
+}

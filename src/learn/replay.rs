@@ -1,0 +1,227 @@
+//! The replay: one record per decision epoch, in a ring. A record holds what
+//! every algorithm needs: the global state `s`, the demand input `d`, each
+//! robot's observation and mask at its turn, the joint action (a robot that
+//! was busy contributes the wait action), the reward and the end-of-shift
+//! flag. The next state of record `i` is record `i + 1`, so next-state
+//! observations and masks are stored once; the newest record, whose successor
+//! does not exist yet, is never sampled.
+
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+
+/// Widths of a record's fields.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) struct Layout {
+    /// Global state.
+    pub(crate) s: usize,
+    /// Demand input.
+    pub(crate) d: usize,
+    /// Robots.
+    pub(crate) k: usize,
+    /// One robot's observation.
+    pub(crate) o: usize,
+    /// Actions per robot.
+    pub(crate) a: usize,
+}
+
+impl Layout {
+    /// Floats per record: s, d, K obs, K masks, K actions, reward, done.
+    pub(crate) fn stride(&self) -> usize {
+        self.s + self.d + self.k * self.o + self.k * self.a + self.k + 2
+    }
+    fn off_d(&self) -> usize {
+        self.s
+    }
+    fn off_obs(&self) -> usize {
+        self.s + self.d
+    }
+    fn off_mask(&self) -> usize {
+        self.off_obs() + self.k * self.o
+    }
+    fn off_act(&self) -> usize {
+        self.off_mask() + self.k * self.a
+    }
+    fn off_r(&self) -> usize {
+        self.off_act() + self.k
+    }
+}
+
+/// A sampled minibatch, field by field, row-major.
+#[derive(Debug, Clone, Default)]
+pub(crate) struct Batch {
+    pub(crate) n: usize,
+    pub(crate) s: Vec<f32>,
+    pub(crate) d: Vec<f32>,
+    /// Per robot `[n, o]`.
+    pub(crate) obs: Vec<Vec<f32>>,
+    /// Per robot `[n, a]`, 1 = feasible.
+    pub(crate) mask: Vec<Vec<f32>>,
+    /// Per robot, `n` action indices.
+    pub(crate) act: Vec<Vec<usize>>,
+    pub(crate) reward: Vec<f32>,
+    pub(crate) done: Vec<f32>,
+    pub(crate) next_s: Vec<f32>,
+    pub(crate) next_d: Vec<f32>,
+    pub(crate) next_obs: Vec<Vec<f32>>,
+    pub(crate) next_mask: Vec<Vec<f32>>,
+}
+
+/// The ring of records.
+#[derive(Debug, Clone)]
+pub(crate) struct Replay {
+    pub(crate) lay: Layout,
+    pub(crate) cap: usize,
+    pub(crate) data: Vec<f32>,
+    /// Records stored (at most `cap`).
+    pub(crate) len: usize,
+    /// Where the next record goes.
+    pub(crate) pos: usize,
+}
+
+impl Replay {
+    pub(crate) fn new(lay: Layout, cap: usize) -> Replay {
+        Replay {
+            lay,
+            cap,
+            data: Vec::new(),
+            len: 0,
+            pos: 0,
+        }
+    }
+
+    /// Records that can be sampled (all but the newest).
+    pub(crate) fn sampleable(&self) -> usize {
+        self.len.saturating_sub(1)
+    }
+
+    /// Store one epoch. `obs` is `k * o`, `mask` `k * a`, `act` `k`.
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn push(
+        &mut self,
+        s: &[f32],
+        d: &[f32],
+        obs: &[f32],
+        mask: &[bool],
+        act: &[usize],
+        reward: f32,
+        done: bool,
+    ) {
+        let l = self.lay;
+        let st = l.stride();
+        if self.data.len() < (self.pos + 1) * st {
+            self.data.resize((self.pos + 1) * st, 0.0);
+        }
+        let row = &mut self.data[self.pos * st..(self.pos + 1) * st];
+        row[..l.s].copy_from_slice(s);
+        row[l.off_d()..l.off_d() + l.d].copy_from_slice(d);
+        row[l.off_obs()..l.off_obs() + l.k * l.o].copy_from_slice(obs);
+        for (x, &m) in row[l.off_mask()..l.off_mask() + l.k * l.a]
+            .iter_mut()
+            .zip(mask)
+        {
+            *x = m as u8 as f32;
+        }
+        for (x, &a) in row[l.off_act()..l.off_act() + l.k].iter_mut().zip(act) {
+            *x = a as f32;
+        }
+        row[l.off_r()] = reward;
+        row[l.off_r() + 1] = done as u8 as f32;
+        self.pos = (self.pos + 1) % self.cap;
+        self.len = (self.len + 1).min(self.cap);
+    }
+
+    /// `n` records drawn uniformly (with replacement) from `rng`.
+    pub(crate) fn sample(&self, n: usize, rng: &mut ChaCha8Rng) -> Batch {
+        let m = self.sampleable();
+        debug_assert!(m > 0);
+        let oldest = if self.len == self.cap { self.pos } else { 0 };
+        let idx: Vec<usize> = (0..n)
+            .map(|_| (oldest + rng.random_range(0..m)) % self.cap)
+            .collect();
+        self.gather(&idx)
+    }
+
+    /// The records at ring positions `idx` with their successors.
+    pub(crate) fn gather(&self, idx: &[usize]) -> Batch {
+        let l = self.lay;
+        let st = l.stride();
+        let n = idx.len();
+        let mut b = Batch {
+            n,
+            s: Vec::with_capacity(n * l.s),
+            d: Vec::with_capacity(n * l.d),
+            obs: vec![Vec::with_capacity(n * l.o); l.k],
+            mask: vec![Vec::with_capacity(n * l.a); l.k],
+            act: vec![Vec::with_capacity(n); l.k],
+            reward: Vec::with_capacity(n),
+            done: Vec::with_capacity(n),
+            next_s: Vec::with_capacity(n * l.s),
+            next_d: Vec::with_capacity(n * l.d),
+            next_obs: vec![Vec::with_capacity(n * l.o); l.k],
+            next_mask: vec![Vec::with_capacity(n * l.a); l.k],
+        };
+        for &i in idx {
+            let row = &self.data[i * st..(i + 1) * st];
+            let j = (i + 1) % self.cap;
+            let next = &self.data[j * st..(j + 1) * st];
+            b.s.extend_from_slice(&row[..l.s]);
+            b.d.extend_from_slice(&row[l.off_d()..l.off_d() + l.d]);
+            b.next_s.extend_from_slice(&next[..l.s]);
+            b.next_d
+                .extend_from_slice(&next[l.off_d()..l.off_d() + l.d]);
+            for k in 0..l.k {
+                let o = l.off_obs() + k * l.o;
+                b.obs[k].extend_from_slice(&row[o..o + l.o]);
+                b.next_obs[k].extend_from_slice(&next[o..o + l.o]);
+                let mo = l.off_mask() + k * l.a;
+                b.mask[k].extend_from_slice(&row[mo..mo + l.a]);
+                b.next_mask[k].extend_from_slice(&next[mo..mo + l.a]);
+                b.act[k].push(row[l.off_act() + k] as usize);
+            }
+            b.reward.push(row[l.off_r()]);
+            b.done.push(row[l.off_r() + 1]);
+        }
+        b
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    fn lay() -> Layout {
+        Layout {
+            s: 2,
+            d: 1,
+            k: 2,
+            o: 3,
+            a: 4,
+        }
+    }
+
+    fn push(r: &mut Replay, x: f32, done: bool) {
+        let mask = [true, false, true, true, false, false, false, true];
+        r.push(&[x, x], &[x], &[x; 6], &mask, &[2, 3], x, done);
+    }
+
+    #[test]
+    fn next_is_the_successor_and_the_newest_is_never_sampled() {
+        let mut r = Replay::new(lay(), 5);
+        for i in 0..8 {
+            push(&mut r, i as f32, i == 3);
+        }
+        // Holds records 3..8 (positions 3,4,0,1,2), newest is 7 at position 2.
+        assert_eq!(r.len, 5);
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        for _ in 0..200 {
+            let b = r.sample(1, &mut rng);
+            let x = b.reward[0];
+            assert!((3.0..7.0).contains(&x), "sampled {x}");
+            assert_eq!(b.next_s[0], x + 1.0);
+            assert_eq!(b.done[0], (x == 3.0) as u8 as f32);
+            assert_eq!(b.act[1][0], 3);
+            assert_eq!(b.mask[1], vec![0.0, 0.0, 0.0, 1.0]);
+        }
+    }
+}
