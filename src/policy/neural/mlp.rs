@@ -33,22 +33,51 @@ impl Layer {
         }
     }
 
-    /// `y = W x + b` (`x.len() == n_in`, `y.len() == n_out`).
-    #[inline]
+    /// `y = W x + b` (`x.len() == n_in`, `y.len() == n_out`). Outputs go in
+    /// blocks of [`BLOCK`] held in registers across the whole input; each
+    /// output is `b + x_0 w_0 + x_1 w_1 + ...` summed in input order.
+    #[inline(always)]
     fn apply(&self, x: &[f32], y: &mut [f32]) {
-        y.copy_from_slice(&self.bias);
-        for (row, &xi) in self.wt.chunks_exact(self.n_out).zip(x) {
-            if xi == 0.0 {
-                continue;
+        let n_out = self.n_out;
+        let full = n_out - n_out % BLOCK;
+        let mut o = 0;
+        while o < full {
+            let mut acc = [0.0f32; BLOCK];
+            acc.copy_from_slice(&self.bias[o..o + BLOCK]);
+            for (i, &xi) in x.iter().enumerate() {
+                if xi == 0.0 {
+                    continue;
+                }
+                let row = &self.wt[i * n_out + o..i * n_out + o + BLOCK];
+                for (a, &w) in acc.iter_mut().zip(row) {
+                    *a += xi * w;
+                }
             }
-            for (yo, &w) in y.iter_mut().zip(row) {
-                *yo += xi * w;
+            y[o..o + BLOCK].copy_from_slice(&acc);
+            o += BLOCK;
+        }
+        if full < n_out {
+            let y = &mut y[full..];
+            y.copy_from_slice(&self.bias[full..]);
+            for (i, &xi) in x.iter().enumerate() {
+                if xi == 0.0 {
+                    continue;
+                }
+                for (yo, &w) in y
+                    .iter_mut()
+                    .zip(&self.wt[i * n_out + full..(i + 1) * n_out])
+                {
+                    *yo += xi * w;
+                }
             }
         }
     }
 }
 
-#[inline]
+/// Outputs per register block of [`Layer::apply`] (4 AVX registers).
+const BLOCK: usize = 32;
+
+#[inline(always)]
 fn relu(v: &mut [f32]) {
     for x in v {
         *x = x.max(0.0);
@@ -87,7 +116,30 @@ impl Mlp {
     /// Forward pass of `input` into `out` (`n_out`), ReLU between layers and
     /// none after the last. `tmp` holds at least `scratch_len()` floats.
     /// Allocates nothing.
+    ///
+    /// On x86-64 CPUs with AVX the same code runs compiled for AVX (8 lanes
+    /// instead of SSE2's 4). Every output element is the same sequence of
+    /// separate multiplies and adds either way (no fused multiply-add, no
+    /// reassociation), so both give bit-identical results.
     pub(crate) fn forward(&self, input: &[f32], out: &mut [f32], tmp: &mut [f32]) {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx") {
+            // SAFETY: the CPU supports AVX (checked just above).
+            unsafe { self.forward_avx(input, out, tmp) };
+            return;
+        }
+        self.forward_portable(input, out, tmp);
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx")]
+    unsafe fn forward_avx(&self, input: &[f32], out: &mut [f32], tmp: &mut [f32]) {
+        self.forward_portable(input, out, tmp);
+    }
+
+    /// The forward pass for the baseline target features.
+    #[inline(always)]
+    fn forward_portable(&self, input: &[f32], out: &mut [f32], tmp: &mut [f32]) {
         let n = self.layers.len();
         if n == 1 {
             self.layers[0].apply(input, out);
@@ -171,6 +223,35 @@ mod tests {
                 "{out:?} vs {want:?}"
             );
         }
+    }
+
+    #[test]
+    fn the_avx_path_is_bit_identical_to_the_portable_one() {
+        let sizes = [57usize, 64, 64, 17];
+        let mut t = 0.61f32;
+        let mut next = || {
+            t = (t * 5.17 + 0.291).fract();
+            t - 0.5
+        };
+        let layers: Vec<Layer> = sizes
+            .windows(2)
+            .map(|w| {
+                let wt: Vec<f32> = (0..w[0] * w[1]).map(|_| next()).collect();
+                let b: Vec<f32> = (0..w[1]).map(|_| next()).collect();
+                Layer::from_out_in(w[1], w[0], &wt, b)
+            })
+            .collect();
+        let mlp = Mlp::new(layers);
+        let x: Vec<f32> = (0..57).map(|_| next() * 3.0).collect();
+        let mut a = vec![0.0f32; 17];
+        let mut b = vec![0.0f32; 17];
+        let mut tmp = vec![0.0f32; mlp.scratch_len()];
+        mlp.forward(&x, &mut a, &mut tmp);
+        mlp.forward_portable(&x, &mut b, &mut tmp);
+        assert_eq!(
+            a.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+            b.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
+        );
     }
 
     #[test]
