@@ -210,8 +210,32 @@ fn checked_episode(
                 return Err(format!("robot {r} may act twice in one epoch"));
             }
         }
+        let before = snapshot(&sim);
+        let down_before: Vec<f64> = (0..line.n_machines())
+            .map(|j| sim.time_in_status(j)[MachineStatus::Down as usize])
+            .collect();
         let step = sim.advance();
         reward += step.reward;
+        // No work on a down machine, seen from outside: a machine that was
+        // down for the whole interval (its down time grew by all of it)
+        // neither finished, emptied nor received a part, and if it is the
+        // last machine nothing was produced.
+        let dt = step.time_s - before.time_s;
+        for (j, &d0) in down_before.iter().enumerate() {
+            let grew = sim.time_in_status(j)[MachineStatus::Down as usize] - d0;
+            if dt > 0.0 && (grew - dt).abs() <= 1e-9 * (1.0 + dt) {
+                let (a, b) = (before.machines[j], sim.plant_state().machines[j]);
+                if a.product != b.product || a.finished != b.finished {
+                    return Err(format!(
+                        "machine {j} down from {} to {} but changed: {a:?} -> {b:?}",
+                        before.time_s, step.time_s
+                    ));
+                }
+                if j == line.n_machines() - 1 && before.produced != sim.plant_state().produced {
+                    return Err("the last machine was down, yet units came out".into());
+                }
+            }
+        }
         if step.time_s < last_t {
             return Err(format!("time went back from {last_t} to {}", step.time_s));
         }
@@ -527,4 +551,102 @@ fn memory_is_independent_of_the_horizon() {
     assert_eq!(per_horizon[0].1, per_horizon[1].1);
     // The long shift did run ~1000 times more events.
     assert!(per_horizon[1].2 > 500 * per_horizon[0].2);
+}
+
+// ----- focused reproductions of the bugs the properties found -----
+
+/// A robot in the middle of a task at the end of the shift: its busy time
+/// counts up to the horizon. (One machine, the first load takes 15 s, the
+/// shift 7.2 s: the robot is busy for all of it.)
+#[test]
+fn robot_busy_until_the_end_counts() {
+    let mut d = LineDef::serial(&[(15.0, 60.0, 10.0)], 1, 1);
+    d.buffers.clear();
+    d.horizon_h = 0.002;
+    let line = d.build();
+    let mut sim = Sim::new(line.clone(), 0);
+    sim.act(0, 0).unwrap(); // load P1 on S1
+    while !sim.done() {
+        sim.advance();
+    }
+    assert_eq!(sim.plant_state().robot_busy[0], 1);
+    assert_eq!(sim.robot_times(0).0, line.horizon_s);
+    let m = sim.metrics();
+    assert!(
+        (m.robots[0].busy - 1.0).abs() < 1e-12,
+        "robot busy fraction {} for a robot busy all shift",
+        m.robots[0].busy
+    );
+}
+
+/// A machine down at the end of the shift: its downtime counts up to the
+/// horizon, in `downtime_s` (and so in the bound) as in the down fraction.
+#[test]
+fn downtime_open_at_the_end_counts() {
+    // MTBF 0.6 s, MTTR 1000 min: down within a second, for the whole
+    // 6-minute shift.
+    let mut d = LineDef::serial(&[(15.0, 60.0, 10.0)], 1, 1);
+    d.buffers.clear();
+    d.horizon_h = 0.1;
+    d.machines[0].fail = Some((0.01, 1000.0));
+    let line = d.build();
+    let mut sim = Sim::new(line.clone(), 0);
+    let mut rule = Rule::new(RuleKind::FcfsBacklog);
+    run_episode(&mut sim, &mut rule, 0, &mut Vec::new()).unwrap();
+    assert_eq!(sim.machine_status(0), MachineStatus::Down);
+    let m = sim.metrics();
+    let down = sim.time_in_status(0)[MachineStatus::Down as usize];
+    assert!(down > 0.9 * line.horizon_s);
+    assert!((m.machines[0].down * line.horizon_s - down).abs() < 1e-6);
+    assert_eq!(
+        m.downtime_s[0], down,
+        "downtime_s leaves out the down period still open at the end"
+    );
+}
+
+/// WIP counts the parts in the line, initial parts included: a line that
+/// starts with 3 parts in B1 has a WIP of 3 before anything is released
+/// (fcfs-backlog's `D - Y - WIP` at the first machine depends on it).
+#[test]
+fn wip_counts_initial_parts() {
+    let mut d = LineDef::serial(&[(5.0, 30.0, 5.0), (5.0, 30.0, 5.0)], 5, 1);
+    d.buffers[0].initial = vec![("P1".into(), 3)];
+    let line = d.build();
+    let sim = Sim::new(line, 0);
+    assert_eq!(sim.buffer_contents(0), &[3]);
+    assert_eq!(sim.wip(0), 3.0, "WIP with 3 initial parts in B1");
+}
+
+/// A robot that arrives at a machine that went down while it travelled
+/// does not start loading: loading is suspended while the machine is down
+/// (spec 2), so the part stays in the upstream buffer, occupying its slot,
+/// and the machine stays empty until the repair.
+#[test]
+fn no_loading_starts_on_a_down_machine() {
+    // S2 fails within a second (MTBF 0.6 s) for ~1000 min; the robot at
+    // S1 is sent to load the initial part of B1 onto S2, 100 s away.
+    let mut d = LineDef::serial(&[(5.0, 30.0, 5.0), (5.0, 30.0, 5.0)], 2, 1);
+    d.buffers[0].initial = vec![("P1".into(), 1)];
+    d.travel_s = 100.0;
+    d.horizon_h = 0.1;
+    d.machines[1].fail = Some((0.01, 1000.0));
+    let line = d.build();
+    let mut sim = Sim::new(line.clone(), 0);
+    let lp1 = line.n_products() + 1;
+    sim.act(0, lp1).unwrap(); // S2, load P1
+    while !sim.done() {
+        sim.advance();
+    }
+    assert_eq!(sim.machine_status(1), MachineStatus::Down);
+    let ps = sim.plant_state();
+    assert!(sim.time_in_status(1)[MachineStatus::Down as usize] > 0.9 * line.horizon_s);
+    assert_eq!(
+        ps.machines[1].product, -1,
+        "a part was loaded onto S2 while it was down"
+    );
+    assert_eq!(
+        sim.buffer_contents(0),
+        &[1],
+        "the part left B1 while S2 was down"
+    );
 }
