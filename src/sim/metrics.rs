@@ -97,13 +97,13 @@ impl Sim {
                 waiting: frac(t[MachineStatus::Waiting as usize]),
             })
             .collect();
-        let robots = self
-            .robot_busy_s
-            .iter()
-            .zip(&self.robot_travel_s)
-            .map(|(&b, &t)| RobotTimes {
-                busy: frac(b),
-                travel: frac(t),
+        let robots = (0..self.line.n_robots())
+            .map(|r| {
+                let (b, t) = self.robot_times(r);
+                RobotTimes {
+                    busy: frac(b),
+                    travel: frac(t),
+                }
             })
             .collect();
         EpisodeMetrics {
@@ -119,8 +119,7 @@ impl Sim {
             robots,
             decisions: self.decisions,
             events: self.events,
-            downtime_s: self
-                .time_in
+            downtime_s: time_in
                 .iter()
                 .map(|t| t[MachineStatus::Down as usize])
                 .collect(),

@@ -260,7 +260,11 @@ impl Sim {
         }
         self.demand.fill(0.0);
         self.produced.fill(0.0);
-        self.released.fill(0.0);
+        // `released` counts parts that entered the line: the initial ones
+        // and those taken from the source.
+        for l in 0..n_l {
+            self.released[l] = line.buffers.iter().map(|b| b.initial[l] as f64).sum();
+        }
         self.demand_rng = Stream::new(seed, rng::DEMAND_STREAM);
         match line.demand.process {
             DemandProcess::Poisson => {
@@ -322,7 +326,7 @@ impl Sim {
     pub fn ready_since(&self, j: usize) -> f64 {
         self.ready_since[j]
     }
-    /// Parts of type `l` in the line: released from the source, not yet out.
+    /// Parts of type `l` in the line (initial parts included): in, not yet out.
     pub fn wip(&self, l: usize) -> f64 {
         self.released[l] - self.produced[l]
     }
@@ -880,29 +884,24 @@ impl Sim {
                 ));
             }
         }
-        // Conservation: released + initial = produced + in buffers + on machines
+        // Conservation: entered (initial + released) = produced + in buffers + on machines
         // (claimed parts still count where they physically are).
         for l in 0..n_l {
-            let initial: u32 = line.buffers.iter().map(|b| b.initial[l]).sum();
             let in_bufs: u32 = (0..line.n_buffers())
                 .map(|b| self.buf_phys[b * n_l + l])
                 .sum();
             let on_machines = self.ms.iter().filter(|s| s.product == l as i32).count();
             // A part claimed from the source but not yet loaded is in neither.
-            let from_source_pending = (0..m)
-                .filter(|&j| {
-                    j == 0
-                        && self.ms[0].assigned == 1
-                        && self.task_load[0] == l as i32
-                        && (self.op[0] == Op::AwaitRobot || self.op[0] == Op::Unloading)
-                })
-                .count();
-            let lhs = self.released[l] + initial as f64;
+            let from_source_pending = (self.ms[0].assigned == 1
+                && self.task_load[0] == l as i32
+                && matches!(self.op[0], Op::AwaitRobot | Op::Unloading))
+                as usize;
+            let lhs = self.released[l];
             let rhs =
                 self.produced[l] + in_bufs as f64 + on_machines as f64 + from_source_pending as f64;
             if lhs != rhs {
                 return Err(format!(
-                    "type {l}: {lhs} released+initial != {rhs} produced+in line"
+                    "type {l}: {lhs} entered the line != {rhs} produced + in the line"
                 ));
             }
         }
