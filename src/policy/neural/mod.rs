@@ -280,8 +280,9 @@ impl NeuralPolicy {
     /// # Panics
     /// When `state` does not pass [`PlantState::check`] for `line`, `line`
     /// does not fit the policy ([`check_line`](Self::check_line)), `robot`
-    /// is out of range or `out` has another length. [`decide_plant`]
-    /// (Self::decide_plant) checks all of these and returns errors instead.
+    /// is out of range or `out` has another length.
+    /// [`decide_plant`](Self::decide_plant) checks all of these and returns
+    /// errors instead.
     pub fn build_input(&self, line: &Line, state: &PlantState<'_>, robot: usize, out: &mut [f32]) {
         let meta = &self.inner.meta;
         assert_eq!(
@@ -390,6 +391,17 @@ mod tests {
                 layout.name()
             );
         }
+    }
+
+    #[test]
+    fn policies_are_send_sync_and_cheap_to_clone() {
+        fn send_sync<T: Send + Sync + Clone>() {}
+        send_sync::<NeuralPolicy>();
+        let line = case_study();
+        let (m, t) = random_policy(&line, "ddpg", ActorKind::Joint, ObsLayout::Paper, &[4], 2);
+        let p = NeuralPolicy::from_bytes(&policy_bytes(&m, &t).unwrap(), "mem").unwrap();
+        let q = p.clone();
+        assert!(Arc::ptr_eq(&p.inner, &q.inner), "clone copies the weights");
     }
 
     #[test]
