@@ -584,3 +584,41 @@ fn c_programs_are_clean_under_valgrind() {
     let cpp = build("examples/cpp/gateway.cpp", "gateway_cpp_vg");
     valgrind(&cpp, &[line.as_os_str(), policy.as_os_str(), "2".as_ref()]);
 }
+
+#[test]
+fn cmake_package_builds_the_gateways() {
+    if Command::new("cmake").arg("--version").output().is_err() {
+        eprintln!("NOTICE: cmake not found; the CMake package check is skipped");
+        return;
+    }
+    let build_dir = work_dir().join("cmake-build");
+    run_ok(
+        Command::new("cmake")
+            .arg("-S")
+            .arg(root().join("cmake/example"))
+            .arg("-B")
+            .arg(&build_dir)
+            .arg(format!("-DFMSCHED_LIBRARY_DIR={}", lib_dir().display()))
+            .arg(format!(
+                "-DCMAKE_C_FLAGS={}",
+                ["-Wall", "-Wextra", "-Werror", "-pedantic"].join(" ")
+            ))
+            .arg(format!(
+                "-DCMAKE_CXX_FLAGS={}",
+                ["-Wall", "-Wextra", "-Werror", "-pedantic"].join(" ")
+            )),
+    );
+    run_ok(Command::new("cmake").arg("--build").arg(&build_dir));
+    let args = [
+        case_study().into_os_string(),
+        policy_path().into(),
+        "6".into(),
+    ];
+    let c = run_ok(Command::new(build_dir.join("gateway")).args(&args));
+    let cpp = run_ok(Command::new(build_dir.join("gateway_cpp")).args(&args));
+    assert_eq!(c, cpp);
+    assert!(field(&c, "production")[0] > 0.0);
+    // fmsched::fmsched_static links a working program too.
+    let st = run_ok(Command::new(build_dir.join("simulate_static")).arg(case_study()));
+    assert!(field(&st, "production")[0] > 0.0);
+}
