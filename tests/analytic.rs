@@ -423,8 +423,8 @@ fn poisson_demand_has_the_configured_rate_and_mix() {
     let mut sums = [0.0; 3];
     for seed in 0..n {
         let m = episode(&line, &mut Idle, seed);
-        for l in 0..3 {
-            sums[l] += m.demand[l];
+        for (sum, d) in sums.iter_mut().zip(&m.demand) {
+            *sum += d;
         }
     }
     for (l, w) in [1.0, 2.0, 5.0].iter().enumerate() {

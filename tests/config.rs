@@ -127,8 +127,8 @@ fn case_study_parses_to_the_spec_numbers() {
         assert_eq!(mc.mttr_s, mttr_min[j] * 60.0);
         let e = mtbf_min[j] / (mtbf_min[j] + mttr_min[j]);
         assert!((mc.efficiency() - e).abs() < 1e-15);
-        for l in 0..3 {
-            let routed = routes[l].contains(&j);
+        for (l, route) in routes.iter().enumerate() {
+            let routed = route.contains(&j);
             assert_eq!(line.routed(l, j), routed, "type {l} machine {j}");
             if routed {
                 assert_eq!(mc.processing_s[l], tp[j]);
@@ -543,7 +543,7 @@ fn huge_values_do_not_become_infinite() {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig { cases: 256, .. ProptestConfig::default() })]
+    #![proptest_config(ProptestConfig { cases: 512, .. ProptestConfig::default() })]
 
     /// Arbitrary bytes (as lossy UTF-8) never panic the parser.
     #[test]

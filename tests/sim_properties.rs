@@ -53,16 +53,30 @@ fn check_state(sim: &Sim) -> Result<(), String> {
         if (m.up == 0) != (st == MachineStatus::Down) {
             return Err(format!("machine {j}: up = {} but status {st:?}", m.up));
         }
-        // A finished part whose destination has room and no robot is not
-        // "busy"; an empty unassigned machine is not busy either.
-        if st == MachineStatus::Busy && m.assigned == 0 && (m.product < 0 || m.finished == 1) {
-            return Err(format!("machine {j}: busy with nothing to do"));
-        }
-        if st == MachineStatus::Blocked && !(m.finished == 1 && !ps.can_unload(line, j)) {
-            return Err(format!("machine {j}: blocked without a blocked part"));
-        }
-        if st == MachineStatus::Starved && !(m.product < 0 && ps.starved(line, j)) {
-            return Err(format!("machine {j}: starved but not empty-and-unfed"));
+        // The status from the plant state alone (spec 2 and the metrics'
+        // definitions): an unassigned machine's status is determined; an
+        // assigned one is busy (being loaded or unloaded) or waiting (its
+        // robot is on the way).
+        use MachineStatus::*;
+        let want: &[MachineStatus] = if m.up == 0 {
+            &[Down]
+        } else if m.assigned == 1 {
+            &[Busy, Waiting]
+        } else if m.product >= 0 && m.finished == 0 {
+            &[Busy]
+        } else if m.finished == 1 && !ps.can_unload(line, j) {
+            &[Blocked]
+        } else if m.finished == 1 {
+            &[Waiting]
+        } else if ps.starved(line, j) {
+            &[Starved]
+        } else {
+            &[Waiting]
+        };
+        if !want.contains(&st) {
+            return Err(format!(
+                "machine {j}: status {st:?}, expected one of {want:?} for {m:?}"
+            ));
         }
     }
     for l in 0..n_l {
@@ -378,7 +392,7 @@ fn check_metrics(sim: &Sim, m: &fmsched::EpisodeMetrics) -> Result<(), String> {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig { cases: 64, .. ProptestConfig::default() })]
+    #![proptest_config(ProptestConfig { cases: 128, .. ProptestConfig::default() })]
 
     /// Under the random rule and fcfs-backlog, with the full mask check at
     /// every decision.

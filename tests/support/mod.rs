@@ -252,7 +252,7 @@ pub fn arb_line_def() -> impl Strategy<Value = LineDef> {
             }
         }
         for j in 1..m.saturating_sub(1) {
-            if !(0..n_l).any(|l| on[l][j]) {
+            if !on.iter().any(|r| r[j]) {
                 on[g.random_range(0..n_l)][j] = true;
             }
         }
