@@ -241,7 +241,9 @@ impl NeuralPolicy {
     }
 
     /// Logits (or Q-values) of `robot` for an already-built input
-    /// (`input_len()` finite values) into `out` (`n_actions`).
+    /// (`input_len()` finite values) into `out` (`n_actions`). For `joint`
+    /// the robot selects the head; for `q-shared` the input's one-hot part
+    /// says which robot it is (build it with [`build_input`](Self::build_input)).
     pub fn forward(&self, robot: usize, input: &[f32], out: &mut [f32]) -> Result<()> {
         self.check_input(robot, input)?;
         let n_a = self.inner.meta.n_actions;
