@@ -17,6 +17,11 @@
 
 #![allow(clippy::missing_safety_doc)] // the safety contract is in each item's C doc
 
+// The boundary turns panics into FMS_PANIC by unwinding to it: a build that
+// aborts on panic would take the host process down instead.
+#[cfg(panic = "abort")]
+compile_error!("the C ABI needs panic = \"unwind\" (a panic must become FMS_PANIC, not an abort)");
+
 mod line;
 mod plant;
 mod policy;
