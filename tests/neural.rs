@@ -258,6 +258,40 @@ fn truncation_at_every_length_is_refused() {
     refused(&longer, "not a valid safetensors file");
 }
 
+/// Every single-bit flip of the length and the JSON header: refused with the
+/// file's name, or (a flip inside a free-text value such as `line_name`)
+/// loaded as a policy that still fits and decides.
+#[test]
+fn every_bit_flip_in_the_header_is_handled() {
+    let bytes = bytes_of(ActorKind::PerRobot, ObsLayout::Paper);
+    let header_end = 8 + u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+    let line = case_study();
+    let sim = Sim::new(Arc::new(line.clone()), 1);
+    let (mut refusals, mut loads) = (0usize, 0usize);
+    for i in 0..header_end {
+        for bit in 0..8 {
+            let mut b = bytes.clone();
+            b[i] ^= 1 << bit;
+            match NeuralPolicy::from_bytes(&b, "flip.safetensors") {
+                Err(e) => {
+                    let msg = e.to_string();
+                    assert!(msg.starts_with("policy flip.safetensors: "), "{msg}");
+                    refusals += 1;
+                }
+                Ok(p) => {
+                    if p.check_line(&line).is_ok() {
+                        let a = p.decide_plant(&line, &sim.plant_state(), 1).unwrap();
+                        assert!(a < line.n_actions());
+                    }
+                    loads += 1;
+                }
+            }
+        }
+    }
+    assert_eq!(refusals + loads, 8 * header_end);
+    assert!(refusals > 0);
+}
+
 #[test]
 fn not_safetensors_is_refused() {
     refused(b"", "not a valid safetensors file");
