@@ -1,7 +1,7 @@
 //! `fmsched compare`: several policies on the same seeds (common random
 //! numbers), with paired differences against the first.
 
-use crate::simulate::{counts, known_rules, pm, resolve_policy, run_batch};
+use crate::simulate::{counts, known_rules, pm, resolve_policy, run_batch, MAX_EPISODES};
 use fmsched::eval::{self, Stat, Summary};
 use fmsched::{config, EpisodeMetrics, Error, Result, RuleKind};
 use serde_json::{json, Value};
@@ -24,7 +24,7 @@ pub struct CompareArgs {
     pub policies: Vec<String>,
     /// Number of episodes (shifts) per policy.
     #[arg(long, short = 'n', default_value_t = 100,
-          value_parser = clap::value_parser!(u64).range(1..=100_000_000))]
+          value_parser = clap::value_parser!(u64).range(1..=MAX_EPISODES))]
     pub episodes: u64,
     /// Seed of the first episode.
     #[arg(long, short, default_value_t = 1)]

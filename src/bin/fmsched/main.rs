@@ -11,6 +11,8 @@ mod check;
 mod compare;
 mod gen_lines;
 mod simulate;
+#[cfg(feature = "train")]
+mod train;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -22,7 +24,9 @@ use std::process::ExitCode;
     about = "Mobile-robot scheduling for multiproduct flexible manufacturing lines",
     long_about = "Mobile-robot scheduling for multiproduct flexible manufacturing lines: \
                   check a line file, simulate dispatching rules or trained policies on it, \
-                  generate random lines from the paper's ranges."
+                  compare policies on the same seeds, generate random lines from the paper's \
+                  ranges, and (with the default feature `train`) train the paper's modified \
+                  MADDPG and its baselines."
 )]
 struct Cli {
     #[command(subcommand)]
@@ -42,6 +46,10 @@ enum Command {
     Compare(compare::CompareArgs),
     /// Write random valid lines drawn from the paper's ranges (spec section 8).
     GenLines(gen_lines::GenLinesArgs),
+    /// Train a policy on a line: modified MADDPG (the paper's), MADDPG, DDPG
+    /// or DQN (needs the default feature `train`).
+    #[cfg(feature = "train")]
+    Train(Box<train::TrainArgs>),
 }
 
 /// Write `text` to stdout. A closed pipe (`fmsched ... | head`) ends the
@@ -82,6 +90,8 @@ fn main() -> ExitCode {
         Command::Simulate(a) => simulate::run(a),
         Command::Compare(a) => compare::run(a),
         Command::GenLines(a) => gen_lines::run(a),
+        #[cfg(feature = "train")]
+        Command::Train(a) => train::run(*a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

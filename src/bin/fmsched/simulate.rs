@@ -12,6 +12,11 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
+/// Most episodes one run may ask for: the metrics of every episode are kept
+/// (about half a KiB each on the case study) so that the statistics are
+/// exact and in seed order.
+pub(crate) const MAX_EPISODES: u64 = 1_000_000;
+
 #[derive(clap::Args)]
 #[command(
     after_help = "Episode i runs with seed S + i (wrapping), so a policy compared with \
@@ -28,7 +33,7 @@ pub struct SimulateArgs {
     pub policy: String,
     /// Number of episodes (shifts).
     #[arg(long, short = 'n', default_value_t = 100,
-          value_parser = clap::value_parser!(u64).range(1..=100_000_000))]
+          value_parser = clap::value_parser!(u64).range(1..=MAX_EPISODES))]
     pub episodes: u64,
     /// Seed of the first episode.
     #[arg(long, short, default_value_t = 1)]
