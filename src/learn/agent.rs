@@ -56,6 +56,10 @@ pub(crate) trait Learner: Send {
     /// The actor's raw output for `robot` (its logits, or Q values), as the
     /// policy file's light path computes them.
     fn actor_output(&self, robot: usize, obs_all: &[f32]) -> CResult<Vec<f32>>;
+    /// The actions the targets take at the batch's next states, per robot
+    /// (the masked argmax under the stored next-state masks; for DQN the
+    /// online network's double-DQN choice).
+    fn target_actions(&self, batch: &Batch) -> CResult<Vec<Vec<usize>>>;
     /// One gradient update on `batch`.
     fn update(&mut self, batch: &Batch, rng: &mut ChaCha8Rng) -> CResult<Losses>;
     /// The actor parameters written to the policy file (`actor.*`).
@@ -123,4 +127,31 @@ pub(crate) fn reward_notdone(b: &Batch, scale: f64) -> CResult<(Tensor, Tensor)>
 /// A scalar tensor's value.
 pub(crate) fn scalar(t: &Tensor) -> CResult<f32> {
     t.to_scalar::<f32>()
+}
+
+/// The no-idle constraint on the actor's outputs `out [n, a]`: in rows whose
+/// stored mask excludes wait (a task was feasible, see
+/// `HyperParams::no_idle`), `relu(out_wait - max_task + 1)`, averaged over
+/// all rows. It keeps the wait output below the best feasible task where
+/// training never lets the robot idle, so that the policy file's masked
+/// argmax (whose mask allows wait) behaves as it did in training. Zero
+/// when no row excludes wait.
+pub(crate) fn wait_hinge(
+    out: &Tensor,
+    mask01: &[f32],
+    n: usize,
+    a: usize,
+) -> CResult<Option<Tensor>> {
+    let excl: Vec<f32> = (0..n).map(|r| 1.0 - mask01[r * a + a - 1]).collect();
+    if excl.iter().all(|&x| x == 0.0) {
+        return Ok(None);
+    }
+    let best = out.add(&mask_neg(mask01, n, a)?)?.max_keepdim(1)?.detach();
+    let w = out.narrow(1, a - 1, 1)?;
+    let h = w
+        .sub(&best)?
+        .affine(1.0, 1.0)?
+        .relu()?
+        .mul(&t2(&excl, n, 1)?)?;
+    Ok(Some(h.mean_all()?))
 }

@@ -7,7 +7,8 @@
 //! the critic.
 
 use super::agent::{
-    mask_neg, masked_argmax_rows, pick, reward_notdone, scalar, t2, Dims, Learner, Losses, Shape,
+    mask_neg, masked_argmax_rows, pick, reward_notdone, scalar, t2, wait_hinge, Dims, Learner,
+    Losses, Shape,
 };
 use super::hyper::HyperParams;
 use super::nets::{
@@ -88,18 +89,24 @@ impl Learner for Ddpg {
         Ok(y[robot * dm.a..(robot + 1) * dm.a].to_vec())
     }
 
+    fn target_actions(&self, b: &Batch) -> CResult<Vec<Vec<usize>>> {
+        let dm = self.dims;
+        let (_, nobs) = self.x(b.n, &b.next_s, &b.next_obs, &b.next_d)?;
+        let tl = self.target_actor.forward(&nobs)?;
+        (0..dm.k)
+            .map(|j| masked_argmax_rows(&tl.narrow(1, j * dm.a, dm.a)?, &b.next_mask[j], dm.a))
+            .collect()
+    }
+
     fn update(&mut self, b: &Batch, rng: &mut ChaCha8Rng) -> CResult<Losses> {
         let dm = self.dims;
         let n = b.n;
         let (x, obs) = self.x(n, &b.s, &b.obs, &b.d)?;
-        let (nx, nobs) = self.x(n, &b.next_s, &b.next_obs, &b.next_d)?;
+        let (nx, _) = self.x(n, &b.next_s, &b.next_obs, &b.next_d)?;
         let (r, notdone) = reward_notdone(b, self.h.reward_scale)?;
         let none = Tensor::zeros((n, 1), candle_core::DType::F32, &candle_core::Device::Cpu)?;
-        let tl = self.target_actor.forward(&nobs)?;
         let mut nparts = vec![nx];
-        for j in 0..dm.k {
-            let head = tl.narrow(1, j * dm.a, dm.a)?;
-            let idx = masked_argmax_rows(&head, &b.next_mask[j], dm.a)?;
+        for idx in self.target_actions(b)? {
             nparts.push(one_hot(&idx, dm.a)?);
         }
         let nxa = Tensor::cat(&nparts, 1)?;
@@ -121,15 +128,25 @@ impl Learner for Ddpg {
         self.critic_opt.step(&loss.backward()?)?;
         let logits = self.actor.forward(&obs)?;
         let mut parts = vec![x];
+        let mut hinge: Option<Tensor> = None;
         for j in 0..dm.k {
             let head = logits.narrow(1, j * dm.a, dm.a)?;
             let mneg = mask_neg(&b.mask[j], n, dm.a)?;
             parts.push(st_gumbel_softmax(&head, &mneg, self.h.gumbel_temp, rng)?);
+            if let Some(h) = wait_hinge(&head, &b.mask[j], n, dm.a)? {
+                hinge = Some(match hinge {
+                    Some(x) => h.add(&x)?,
+                    None => h,
+                });
+            }
         }
         let qa = self.critic.forward(&Tensor::cat(&parts, 1)?, &none)?;
         let mut aloss = qa.mean_all()?.neg()?;
         if self.h.actor_reg > 0.0 {
             aloss = aloss.add(&logits.sqr()?.mean_all()?.affine(self.h.actor_reg, 0.0)?)?;
+        }
+        if let Some(h) = hinge {
+            aloss = aloss.add(&h)?;
         }
         losses.actor = scalar(&aloss)?;
         self.actor_opt.step(&aloss.backward()?)?;

@@ -6,7 +6,7 @@
 //! Every sampled epoch contributes one row per robot.
 
 use super::agent::{
-    masked_argmax_rows, pick, reward_notdone, scalar, t2, Dims, Learner, Losses, Shape,
+    masked_argmax_rows, pick, reward_notdone, scalar, t2, wait_hinge, Dims, Learner, Losses, Shape,
 };
 use super::hyper::HyperParams;
 use super::nets::{hard_update, one_hot, soft_update, Adam, CResult, Mlp};
@@ -74,6 +74,14 @@ impl Learner for Dqn {
             .to_vec1::<f32>()
     }
 
+    fn target_actions(&self, b: &Batch) -> CResult<Vec<Vec<usize>>> {
+        let dm = self.dims;
+        let nx = self.rows(b.n, &b.next_obs)?;
+        let next_mask: Vec<f32> = b.next_mask.concat();
+        let best = masked_argmax_rows(&self.net.forward(&nx)?, &next_mask, dm.a)?;
+        Ok(best.chunks(b.n).map(<[usize]>::to_vec).collect())
+    }
+
     fn update(&mut self, b: &Batch, _rng: &mut ChaCha8Rng) -> CResult<Losses> {
         let dm = self.dims;
         let n = b.n;
@@ -82,8 +90,7 @@ impl Learner for Dqn {
         let (r, notdone) = reward_notdone(b, self.h.reward_scale)?;
         let r = Tensor::cat(&vec![r; dm.k], 0)?;
         let notdone = Tensor::cat(&vec![notdone; dm.k], 0)?;
-        let next_mask: Vec<f32> = b.next_mask.concat();
-        let best = masked_argmax_rows(&self.net.forward(&nx)?, &next_mask, dm.a)?;
+        let best: Vec<usize> = self.target_actions(b)?.concat();
         let q_next = self
             .target
             .forward(&nx)?
@@ -94,13 +101,14 @@ impl Learner for Dqn {
             .add(&q_next.mul(&notdone)?.affine(self.h.gamma, 0.0)?)?
             .detach();
         let acts: Vec<usize> = b.act.concat();
-        let q = self
-            .net
-            .forward(&x)?
-            .mul(&one_hot(&acts, dm.a)?)?
-            .sum_keepdim(1)?;
-        let loss = q.sub(&y)?.sqr()?.mean_all()?;
+        let q_all = self.net.forward(&x)?;
+        let q = q_all.mul(&one_hot(&acts, dm.a)?)?.sum_keepdim(1)?;
+        let mut loss = q.sub(&y)?.sqr()?.mean_all()?;
         let l = scalar(&loss)?;
+        let mask: Vec<f32> = b.mask.concat();
+        if let Some(h) = wait_hinge(&q_all, &mask, dm.k * n, dm.a)? {
+            loss = loss.add(&h)?;
+        }
         self.opt.step(&loss.backward()?)?;
         soft_update(&self.net.params("q"), &self.target.params("q"), self.h.tau)?;
         Ok(Losses {

@@ -42,6 +42,27 @@ pub struct HyperParams {
     /// Rewards are multiplied by this before learning (Eq. 6 backlog terms
     /// are large).
     pub reward_scale: f64,
+    /// Eq. 6's delay and surfeit weights are cost *rates*: the learner charges
+    /// them per this many seconds of each interval between decision epochs
+    /// (`w_d * backlog * dt / reward_rate_s`), so that a policy cannot lower
+    /// its cost by being asked less often. 0 charges them once per epoch,
+    /// exactly as the simulator's reward does. The PPL term is a difference
+    /// and is charged as it is in either case.
+    pub reward_rate_s: f64,
+    /// A pending robot with a feasible task may not wait during training
+    /// (every dispatching rule behaves so); the actor is also taught to keep
+    /// its wait output below the best task there, so that the policy file's
+    /// masked argmax does the same. `false` lets the learner idle robots.
+    pub no_idle: bool,
+    /// Weight `kappa` of the potential-based shaping term
+    /// `gamma * Phi(s') - Phi(s)` added to the learner's reward (Ng, Harada
+    /// and Russell 1999: it leaves the optimal policies unchanged), with
+    /// `Phi(s) = -kappa * sum_l w_d[l] * |D_l - Y_l - WIP_l|`, the demand
+    /// not yet covered by production or parts in the line. It credits the
+    /// choice of product type at the first machine at once instead of after
+    /// the part's trip through the line, far beyond a horizon of gamma =
+    /// 0.95 per epoch. 0 turns it off.
+    pub shaping: f64,
     /// Global gradient-norm clip per network (0 = none).
     pub grad_clip: f64,
     /// Penalty on the squared actor logits (keeps them finite).
@@ -68,6 +89,9 @@ impl Default for HyperParams {
             eps_episodes: 30,
             gumbel_temp: 1.0,
             reward_scale: 0.01,
+            reward_rate_s: 60.0,
+            no_idle: true,
+            shaping: 10.0,
             grad_clip: 1.0,
             actor_reg: 1e-3,
             checkpoint_every: 1,
@@ -76,7 +100,7 @@ impl Default for HyperParams {
 }
 
 /// Every key [`HyperParams::set`] accepts.
-pub const KEYS: [&str; 18] = [
+pub const KEYS: [&str; 21] = [
     "hidden",
     "demand_hidden",
     "gamma",
@@ -92,6 +116,9 @@ pub const KEYS: [&str; 18] = [
     "eps_episodes",
     "gumbel_temp",
     "reward_scale",
+    "reward_rate_s",
+    "no_idle",
+    "shaping",
     "grad_clip",
     "actor_reg",
     "checkpoint_every",
@@ -158,6 +185,13 @@ impl HyperParams {
             "eps_episodes" => self.eps_episodes = as_usize(label, v)?,
             "gumbel_temp" => self.gumbel_temp = as_f64(label, v)?,
             "reward_scale" => self.reward_scale = as_f64(label, v)?,
+            "reward_rate_s" => self.reward_rate_s = as_f64(label, v)?,
+            "no_idle" => {
+                self.no_idle = v
+                    .as_bool()
+                    .ok_or_else(|| bad(label, format!("expected true or false, found {v}")))?
+            }
+            "shaping" => self.shaping = as_f64(label, v)?,
             "grad_clip" => self.grad_clip = as_f64(label, v)?,
             "actor_reg" => self.actor_reg = as_f64(label, v)?,
             "checkpoint_every" => self.checkpoint_every = as_usize(label, v)?,
@@ -215,7 +249,12 @@ impl HyperParams {
                 return Err(bad(&f(k), format!("{x} must be positive")));
             }
         }
-        for (k, x) in [("grad_clip", self.grad_clip), ("actor_reg", self.actor_reg)] {
+        for (k, x) in [
+            ("grad_clip", self.grad_clip),
+            ("actor_reg", self.actor_reg),
+            ("reward_rate_s", self.reward_rate_s),
+            ("shaping", self.shaping),
+        ] {
             if !(x >= 0.0 && x.is_finite()) {
                 return Err(bad(&f(k), format!("{x} must be zero or positive")));
             }

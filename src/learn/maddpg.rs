@@ -15,7 +15,8 @@
 //! only the actor's optimizer steps.
 
 use super::agent::{
-    mask_neg, masked_argmax_rows, pick, reward_notdone, scalar, t2, Dims, Learner, Losses, Shape,
+    mask_neg, masked_argmax_rows, pick, reward_notdone, scalar, t2, wait_hinge, Dims, Learner,
+    Losses, Shape,
 };
 use super::hyper::HyperParams;
 use super::nets::{
@@ -137,6 +138,16 @@ impl Learner for Maddpg {
             .to_vec1::<f32>()
     }
 
+    fn target_actions(&self, b: &Batch) -> CResult<Vec<Vec<usize>>> {
+        let dm = self.dims;
+        (0..dm.k)
+            .map(|j| {
+                let l = self.target_actors[j].forward(&t2(&b.next_obs[j], b.n, dm.o)?)?;
+                masked_argmax_rows(&l, &b.next_mask[j], dm.a)
+            })
+            .collect()
+    }
+
     fn update(&mut self, b: &Batch, rng: &mut ChaCha8Rng) -> CResult<Losses> {
         let dm = self.dims;
         let n = b.n;
@@ -148,13 +159,11 @@ impl Learner for Maddpg {
             .iter()
             .map(|a| one_hot(a, dm.a))
             .collect::<CResult<_>>()?;
-        // Target actions: masked argmax of the target actors on the next state.
-        let mut next_acts = Vec::with_capacity(dm.k);
-        for j in 0..dm.k {
-            let l = self.target_actors[j].forward(&t2(&b.next_obs[j], n, dm.o)?)?;
-            let idx = masked_argmax_rows(&l, &b.next_mask[j], dm.a)?;
-            next_acts.push(one_hot(&idx, dm.a)?);
-        }
+        let next_acts: Vec<Tensor> = self
+            .target_actions(b)?
+            .iter()
+            .map(|idx| one_hot(idx, dm.a))
+            .collect::<CResult<_>>()?;
         let mut nxa_parts = vec![nx];
         nxa_parts.extend(next_acts);
         let nxa = Tensor::cat(&nxa_parts, 1)?;
@@ -186,6 +195,9 @@ impl Learner for Maddpg {
             let mut aloss = qa.mean_all()?.neg()?;
             if self.h.actor_reg > 0.0 {
                 aloss = aloss.add(&logits.sqr()?.mean_all()?.affine(self.h.actor_reg, 0.0)?)?;
+            }
+            if let Some(h) = wait_hinge(&logits, &b.mask[k], n, dm.a)? {
+                aloss = aloss.add(&h)?;
             }
             losses.actor += scalar(&aloss)? / dm.k as f32;
             self.actor_opt[k].step(&aloss.backward()?)?;

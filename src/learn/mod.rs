@@ -195,3 +195,6 @@ pub fn train(
     }
     Ok(summary(&t, transferred))
 }
+
+#[cfg(test)]
+mod tests;

@@ -377,7 +377,8 @@ pub(crate) fn st_gumbel_softmax(
     let (n, a) = logits.dims2()?;
     let g = Tensor::from_vec(gumbel(n * a, rng), (n, a), &Device::Cpu)?;
     let z = ((logits.add(mask_neg)?.add(&g))? / temp)?;
-    let soft = candle_nn::ops::softmax_last_dim(&z)?;
+    // `softmax_last_dim` has no backward pass in candle-nn 0.11; this one does.
+    let soft = candle_nn::ops::softmax(&z, 1)?;
     let zv = z.to_vec2::<f32>()?;
     let idx: Vec<usize> = zv.iter().map(|row| masked_argmax(row, |_| true)).collect();
     let hard = one_hot(&idx, a)?;

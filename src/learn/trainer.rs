@@ -172,6 +172,10 @@ impl Trainer {
         let mut feasible = Vec::with_capacity(a_n);
         let mut total = 0.0f64;
         let all_obs = self.learner.shape() == Shape::Joint;
+        let line = self.line.clone();
+        let mut t_prev = self.sim.time_s();
+        let mut ppl_prev = self.sim.ppl();
+        let mut phi_prev = self.potential();
         while !self.sim.done() {
             self.sim.global_state(&mut s);
             self.sim.demand_input(&mut d);
@@ -186,6 +190,9 @@ impl Trainer {
                         .observe(k, self.obs, &mut obs_now[k * o_n..(k + 1) * o_n]);
                 }
                 self.sim.action_mask(k, &mut mask);
+                if self.h.no_idle && mask[..wait].iter().any(|&m| m) {
+                    mask[wait] = false;
+                }
                 obs_rec[k * o_n..(k + 1) * o_n].copy_from_slice(&obs_now[k * o_n..(k + 1) * o_n]);
                 mask_rec[k * a_n..(k + 1) * a_n].copy_from_slice(&mask);
                 act[k] = wait;
@@ -213,15 +220,27 @@ impl Trainer {
             }
             let step = self.sim.advance();
             total += step.reward;
-            self.replay.push(
-                &s,
-                &d,
-                &obs_rec,
-                &mask_rec,
-                &act,
-                step.reward as f32,
-                step.done,
-            );
+            let r = if self.h.reward_rate_s > 0.0 {
+                let st = self.sim.plant_state();
+                let dt = (step.time_s - t_prev) / self.h.reward_rate_s;
+                let w = &line.reward;
+                let mut r = -w.ppl * (self.sim.ppl() - ppl_prev);
+                for l in 0..line.n_products() {
+                    let gap = st.demand[l] - st.produced[l];
+                    r -= w.delay[l] * gap.max(0.0) * dt;
+                    r += w.surfeit[l] * (-gap).max(0.0) * dt;
+                }
+                r
+            } else {
+                step.reward
+            };
+            let phi = self.potential();
+            let r = r + self.h.gamma * if step.done { 0.0 } else { phi } - phi_prev;
+            phi_prev = phi;
+            t_prev = step.time_s;
+            ppl_prev = self.sim.ppl();
+            self.replay
+                .push(&s, &d, &obs_rec, &mask_rec, &act, r as f32, step.done);
             self.epochs += 1;
             if self.replay.sampleable() >= self.h.warmup.max(self.h.batch)
                 && self.epochs % self.h.update_every as u64 == 0
@@ -244,6 +263,21 @@ impl Trainer {
             updates: self.updates,
             wall_s: self.wall_s(),
         })
+    }
+
+    /// The shaping potential of the current state (see `HyperParams::shaping`).
+    fn potential(&self) -> f64 {
+        if self.h.shaping == 0.0 {
+            return 0.0;
+        }
+        let st = self.sim.plant_state();
+        let w = &self.line.reward.delay;
+        let mut phi = 0.0;
+        for l in 0..self.line.n_products() {
+            let gap = st.demand[l] - st.produced[l] - self.sim.wip(l);
+            phi -= w[l] * gap.abs();
+        }
+        self.h.shaping * phi
     }
 
     /// The actor kind of the policy file.
@@ -286,6 +320,7 @@ impl Trainer {
             "replay": h.replay, "update_every": h.update_every, "warmup": h.warmup,
             "eps_start": h.eps_start, "eps_end": h.eps_end, "eps_episodes": h.eps_episodes,
             "gumbel_temp": h.gumbel_temp, "reward_scale": h.reward_scale,
+            "reward_rate_s": h.reward_rate_s, "no_idle": h.no_idle, "shaping": h.shaping,
             "grad_clip": h.grad_clip, "actor_reg": h.actor_reg,
         })
     }

@@ -98,6 +98,17 @@ pub struct TrainArgs {
     /// Factor on the rewards before learning [default: 0.01].
     #[arg(long)]
     pub reward_scale: Option<f64>,
+    /// Seconds per unit of the delay/surfeit cost rates; 0 = per decision
+    /// epoch as the simulator's reward [default: 60].
+    #[arg(long)]
+    pub reward_rate_s: Option<f64>,
+    /// Weight of the potential-based shaping term, 0 = off [default: 10].
+    #[arg(long)]
+    pub shaping: Option<f64>,
+    /// Let the learner idle a robot that has a feasible task (true/false)
+    /// [default: false, i.e. no idling].
+    #[arg(long)]
+    pub allow_idle: Option<bool>,
     /// Gradient-norm clip per network, 0 = none [default: 1].
     #[arg(long)]
     pub grad_clip: Option<f64>,
@@ -112,6 +123,9 @@ pub struct TrainArgs {
 impl TrainArgs {
     fn flags(&self) -> Vec<(&'static str, Value)> {
         let mut v: Vec<(&'static str, Value)> = Vec::new();
+        if let Some(b) = self.allow_idle {
+            v.push(("no_idle", Value::from(!b)));
+        }
         if let Some(h) = &self.hidden {
             v.push(("hidden", Value::from(h.clone())));
         }
@@ -138,6 +152,8 @@ impl TrainArgs {
             ("eps_end", self.eps_end),
             ("gumbel_temp", self.gumbel_temp),
             ("reward_scale", self.reward_scale),
+            ("reward_rate_s", self.reward_rate_s),
+            ("shaping", self.shaping),
             ("grad_clip", self.grad_clip),
             ("actor_reg", self.actor_reg),
         ];

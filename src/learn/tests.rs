@@ -1,0 +1,198 @@
+//! Unit tests of the learning internals on the case study (a two-hour shift
+//! to keep them short): masks, critic loss, actor movement through the
+//! critic, and the agreement of the candle actor with the light path.
+
+use super::trainer::Trainer;
+use super::*;
+use crate::config;
+use crate::policy::neural::{policy_bytes, NeuralPolicy};
+use crate::policy::rules::{Rule, RuleKind};
+use crate::policy::Policy;
+use crate::sim::Sim;
+
+fn short_case() -> Arc<Line> {
+    let path = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/examples/lines/paper-case-study.yaml"
+    );
+    let mut line = config::load_line(Path::new(path)).unwrap();
+    line.horizon_s = 2.0 * 3600.0;
+    Arc::new(line)
+}
+
+fn small() -> HyperParams {
+    HyperParams {
+        hidden: vec![32, 32],
+        demand_hidden: 16,
+        batch: 32,
+        replay: 4000,
+        warmup: 150,
+        update_every: 8,
+        ..HyperParams::default()
+    }
+}
+
+fn all_records(t: &Trainer) -> super::replay::Batch {
+    let idx: Vec<usize> = (0..t.replay.len - 1).collect();
+    t.replay.gather(&idx)
+}
+
+#[test]
+fn behaviour_and_target_actions_never_break_the_mask() {
+    let line = short_case();
+    for algo in Algo::ALL {
+        let mut t = Trainer::new(&line, algo, ObsLayout::Extended, &small(), 11).unwrap();
+        t.run_episode().unwrap();
+        t.run_episode().unwrap();
+        assert!(t.updates > 0, "{}: no updates", algo.name());
+        let b = all_records(&t);
+        let (k_n, a_n) = (t.dims.k, t.dims.a);
+        let mut tasks = 0;
+        for k in 0..k_n {
+            for i in 0..b.n {
+                let a = b.act[k][i];
+                assert_eq!(
+                    b.mask[k][i * a_n + a],
+                    1.0,
+                    "{}: behaviour broke the mask",
+                    algo.name()
+                );
+                tasks += (a != a_n - 1) as usize;
+            }
+        }
+        assert!(tasks > 100, "{}: only {tasks} tasks", algo.name());
+        let ta = t.learner.target_actions(&b).unwrap();
+        for (k, acts) in ta.iter().enumerate() {
+            for (i, &a) in acts.iter().enumerate() {
+                assert_eq!(
+                    b.next_mask[k][i * a_n + a],
+                    1.0,
+                    "{}: target broke the mask",
+                    algo.name()
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn critic_loss_falls_on_a_fixed_batch() {
+    let line = short_case();
+    for algo in Algo::ALL {
+        // Slow targets, so that the regression problem barely moves.
+        let h = HyperParams {
+            warmup: 1_000_000,
+            tau: 0.001,
+            reward_scale: 0.1,
+            ..small()
+        };
+        let mut t = Trainer::new(&line, algo, ObsLayout::Extended, &h, 5).unwrap();
+        t.run_episode().unwrap();
+        assert_eq!(t.updates, 0);
+        let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(1);
+        let batch = t.replay.sample(64, &mut rng);
+        let first = t.learner.update(&batch, &mut rng).unwrap().critic;
+        let mut last = first;
+        for _ in 0..300 {
+            last = t.learner.update(&batch, &mut rng).unwrap().critic;
+        }
+        assert!(
+            last.is_finite() && last < 0.3 * first,
+            "{}: critic loss {first} -> {last}",
+            algo.name()
+        );
+    }
+}
+
+#[test]
+fn the_actor_moves_through_the_critic() {
+    let line = short_case();
+    for algo in Algo::ALL {
+        // No logit penalty: any movement comes from the critic's gradient.
+        let h = HyperParams {
+            warmup: 1_000_000,
+            actor_reg: 0.0,
+            ..small()
+        };
+        let mut t = Trainer::new(&line, algo, ObsLayout::Extended, &h, 8).unwrap();
+        t.run_episode().unwrap();
+        let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(2);
+        let batch = t.replay.sample(64, &mut rng);
+        let before: Vec<Vec<f32>> = t
+            .learner
+            .actor_params()
+            .iter()
+            .map(|(_, v)| super::nets::values(v).unwrap())
+            .collect();
+        t.learner.update(&batch, &mut rng).unwrap();
+        let after: Vec<Vec<f32>> = t
+            .learner
+            .actor_params()
+            .iter()
+            .map(|(_, v)| super::nets::values(v).unwrap())
+            .collect();
+        let names: Vec<String> = t
+            .learner
+            .actor_params()
+            .into_iter()
+            .map(|(n, _)| n)
+            .collect();
+        for ((n, b), a) in names.iter().zip(&before).zip(&after) {
+            let moved = b.iter().zip(a).filter(|(x, y)| x != y).count();
+            // First-layer weights of inputs that are always zero in the
+            // batch get no gradient; every tensor must still move.
+            assert!(moved > 0, "{}: {n} did not move", algo.name());
+        }
+    }
+}
+
+#[test]
+fn the_light_path_gives_the_candle_actors_outputs() {
+    let line = short_case();
+    for algo in Algo::ALL {
+        for obs in [ObsLayout::Extended, ObsLayout::Paper] {
+            let mut t = Trainer::new(&line, algo, obs, &small(), 3).unwrap();
+            t.run_episode().unwrap();
+            let (meta, tensors) = t.policy().unwrap();
+            let bytes = policy_bytes(&meta, &tensors).unwrap();
+            let p = NeuralPolicy::from_bytes(&bytes, "test").unwrap();
+            let dm = t.dims;
+            let mut sim = Sim::new(line.clone(), 77);
+            let mut rule = Rule::new(RuleKind::Random);
+            let mut mask = vec![false; dm.a];
+            let mut obs_all = vec![0.0f32; dm.k * dm.o];
+            let mut input = vec![0.0f32; p.input_len()];
+            let mut out = vec![0.0f32; dm.a];
+            let mut checked = 0;
+            let mut worst = 0.0f32;
+            while !sim.done() {
+                for k in 0..sim.pending().len() {
+                    let r = sim.pending()[k] as usize;
+                    for j in 0..dm.k {
+                        sim.observe(j, obs, &mut obs_all[j * dm.o..(j + 1) * dm.o]);
+                    }
+                    for robot in 0..dm.k {
+                        let want = t.learner.actor_output(robot, &obs_all).unwrap();
+                        p.build_input(&line, &sim.plant_state(), robot, &mut input);
+                        p.forward(robot, &input, &mut out).unwrap();
+                        for (x, y) in out.iter().zip(&want) {
+                            worst = worst.max((x - y).abs() / (1.0 + y.abs()));
+                        }
+                        checked += 1;
+                    }
+                    sim.action_mask(r, &mut mask);
+                    let a = rule.decide(&sim, r, &mask);
+                    sim.act(r, a).unwrap();
+                }
+                sim.advance();
+            }
+            assert!(checked >= 500, "only {checked} observations");
+            assert!(
+                worst <= 1e-5,
+                "{} {}: light path differs by {worst}",
+                algo.name(),
+                obs.name()
+            );
+        }
+    }
+}

@@ -1,0 +1,222 @@
+//! End-to-end tests of training (feature `train`): a short run on a small
+//! line beats `random` on paired seeds; same seed, same policy bytes; a
+//! resumed run ends where an uninterrupted one does; cancelling saves first;
+//! bad `training:` keys are refused by name; transfer copies what fits; the
+//! curve files are written.
+#![cfg(feature = "train")]
+
+use fmsched::config::parse_line;
+use fmsched::eval::run_episodes;
+use fmsched::learn::{train, Algo, EpisodeReport, HyperParams, TrainOptions};
+use fmsched::policy::neural::NeuralPolicy;
+use fmsched::{Error, Line, ObsLayout, Rule, RuleKind};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+/// Two machines, two types with a skewed demand mix: a scheduler that
+/// releases the type in demand clearly beats uniform choices.
+fn tiny(robots: usize, machines: usize, training: &str) -> Arc<Line> {
+    let mut ms = String::new();
+    let mut route = Vec::new();
+    for j in 0..machines {
+        ms.push_str(&format!(
+            "  - {{name: S{}, processing_s: 40, load_s: 10, unload_s: 10, mtbf_min: 30, mttr_min: 2}}\n",
+            j + 1
+        ));
+        route.push(format!("S{}", j + 1));
+    }
+    let bufs = (1..machines)
+        .map(|_| "  - {capacity: 8}\n")
+        .collect::<String>();
+    let yaml = format!(
+        "name: tiny\nhorizon_h: 2\ntravel_s: 5\nrobots: {{count: {robots}}}\nmachines:\n{ms}buffers:\n{bufs}\
+products:\n  - {{name: A, route: [{r}]}}\n  - {{name: B, route: [{r}]}}\n\
+demand: {{process: poisson, rate_per_h: 50, mix: [0.85, 0.15]}}\n\
+reward: {{ppl: 1.0, delay: [1, 1], surfeit: [0, 0]}}\n{training}",
+        r = route.join(", ")
+    );
+    Arc::new(parse_line(&yaml, "tiny.yaml").unwrap())
+}
+
+fn hyper() -> HyperParams {
+    HyperParams {
+        hidden: vec![32, 32],
+        demand_hidden: 16,
+        batch: 64,
+        replay: 20_000,
+        warmup: 300,
+        update_every: 2,
+        eps_episodes: 5,
+        ..HyperParams::default()
+    }
+}
+
+fn opts(algo: Algo, episodes: usize, seed: u64) -> TrainOptions {
+    TrainOptions {
+        algo,
+        episodes,
+        seed,
+        obs: ObsLayout::Extended,
+        init: None,
+        resume: false,
+        hyper: hyper(),
+    }
+}
+
+fn dir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("fmsched-learn-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+fn run(line: &Arc<Line>, o: &TrainOptions, out: &Path) -> fmsched::learn::TrainSummary {
+    train(line, o, out, &mut |_: &EpisodeReport| true).unwrap()
+}
+
+fn policy_bytes(out: &Path) -> Vec<u8> {
+    std::fs::read(out.join("policy.safetensors")).unwrap()
+}
+
+#[test]
+fn a_short_run_beats_random_on_paired_seeds() {
+    let line = tiny(1, 2, "");
+    let out = dir("beats");
+    run(&line, &opts(Algo::ModifiedMaddpg, 25, 1), &out);
+    let p = NeuralPolicy::load(&out.join("policy.safetensors")).unwrap();
+    let n = 40;
+    let seed = 7_000;
+    let learned = run_episodes(&line, || Ok(p.clone()), n, seed, 2, &|| {}).unwrap();
+    let random = run_episodes(
+        &line,
+        || Ok(Rule::new(RuleKind::Random)),
+        n,
+        seed,
+        2,
+        &|| {},
+    )
+    .unwrap();
+    let diffs: Vec<f64> = learned
+        .iter()
+        .zip(&random)
+        .map(|(a, b)| a.satisfaction - b.satisfaction)
+        .collect();
+    let mean = diffs.iter().sum::<f64>() / n as f64;
+    let wins = diffs.iter().filter(|&&d| d > 0.0).count();
+    assert!(
+        mean > 0.0 && wins * 2 > n,
+        "learned - random satisfaction: mean {mean:.4}, wins {wins}/{n}"
+    );
+}
+
+#[test]
+fn same_seed_gives_the_same_policy_bytes() {
+    let line = tiny(2, 2, "");
+    for algo in Algo::ALL {
+        let (a, b, c) = (dir("same-a"), dir("same-b"), dir("same-c"));
+        run(&line, &opts(algo, 2, 5), &a);
+        run(&line, &opts(algo, 2, 5), &b);
+        run(&line, &opts(algo, 2, 6), &c);
+        assert_eq!(policy_bytes(&a), policy_bytes(&b), "{}", algo.name());
+        assert_ne!(policy_bytes(&a), policy_bytes(&c), "{}", algo.name());
+    }
+}
+
+#[test]
+fn resume_ends_where_an_uninterrupted_run_does() {
+    let line = tiny(2, 2, "");
+    for algo in [Algo::ModifiedMaddpg, Algo::Dqn] {
+        let (straight, split) = (dir("straight"), dir("split"));
+        run(&line, &opts(algo, 4, 9), &straight);
+        run(&line, &opts(algo, 2, 9), &split);
+        let mut o = opts(algo, 4, 9);
+        o.resume = true;
+        let s = run(&line, &o, &split);
+        assert_eq!(s.episodes_done, 4);
+        assert_eq!(
+            policy_bytes(&straight),
+            policy_bytes(&split),
+            "{}",
+            algo.name()
+        );
+        let csv = std::fs::read_to_string(split.join("curve.csv")).unwrap();
+        assert_eq!(csv.lines().count(), 5, "{csv}");
+        // A resumed run must be the same run.
+        let mut other = opts(algo, 6, 10);
+        other.resume = true;
+        let e = train(&line, &other, &split, &mut |_| true)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("seed"), "{e}");
+    }
+}
+
+#[test]
+fn cancelling_saves_the_files_first() {
+    let line = tiny(1, 2, "");
+    let out = dir("cancel");
+    let mut calls = 0;
+    let r = train(&line, &opts(Algo::Ddpg, 10, 3), &out, &mut |rep| {
+        calls += 1;
+        assert_eq!(rep.episode, calls);
+        false
+    });
+    assert!(matches!(r, Err(Error::Cancelled)), "{r:?}");
+    assert_eq!(calls, 1);
+    let p = NeuralPolicy::load(&out.join("policy.safetensors")).unwrap();
+    assert_eq!(
+        p.meta().extra.get("trained_episodes").map(String::as_str),
+        Some("1")
+    );
+    let png = std::fs::read(out.join("curve.png")).unwrap();
+    assert_eq!(&png[..4], b"\x89PNG");
+    assert!(out.join("checkpoint.safetensors").exists());
+}
+
+#[test]
+fn bad_training_keys_are_refused_by_name() {
+    for (yaml, key) in [
+        ("training: {taux: 0.1}\n", "training.taux"),
+        ("training: {batch: -4}\n", "training.batch"),
+        ("training: {gamma: 1.5}\n", "training.gamma"),
+        ("training: {hidden: [64, 0]}\n", "training.hidden"),
+        ("training: {no_idle: 3}\n", "training.no_idle"),
+    ] {
+        let line = tiny(1, 2, yaml);
+        let e = HyperParams::from_line(&line).unwrap_err().to_string();
+        assert!(e.contains(key), "{yaml}: {e}");
+    }
+    let line = tiny(1, 2, "training: {tau: 0.05, hidden: [16, 16]}\n");
+    let h = HyperParams::from_line(&line).unwrap();
+    assert_eq!((h.tau, h.hidden.clone()), (0.05, vec![16, 16]));
+}
+
+#[test]
+fn transfer_copies_the_tensors_that_fit() {
+    let small = tiny(1, 2, "");
+    let src = dir("transfer-src");
+    run(&small, &opts(Algo::ModifiedMaddpg, 1, 2), &src);
+    let big = tiny(3, 3, "");
+    let out = dir("transfer-dst");
+    let mut o = opts(Algo::ModifiedMaddpg, 1, 2);
+    o.init = Some(src.clone());
+    let s = run(&big, &o, &out);
+    for k in 0..3 {
+        for t in ["l2.weight", "l2.bias"] {
+            let want = format!("actor.{k}.{t} <- actor.0.{t}");
+            assert!(
+                s.transferred.contains(&want),
+                "{want} missing: {:?}",
+                s.transferred
+            );
+        }
+        // The first layer sees observations of another size and the last
+        // one has other actions: their weights stay fresh.
+        for t in ["l1.weight", "l3.weight", "l3.bias"] {
+            let name = format!("actor.{k}.{t} ");
+            assert!(
+                !s.transferred.iter().any(|x| x.starts_with(&name)),
+                "{name}"
+            );
+        }
+    }
+}
