@@ -423,3 +423,78 @@ fn compare_pairs_policies_on_the_same_seeds() {
         stderr(&o)
     );
 }
+
+#[test]
+fn report_covers_every_line_and_policy() {
+    let dir = scratch("report");
+    let lines = dir.join("lines");
+    let o = fmsched(&[
+        "gen-lines",
+        "-n",
+        "2",
+        "--seed",
+        "4",
+        "--out",
+        &lines.display().to_string(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let o = fmsched(&[
+        "report",
+        &lines.display().to_string(),
+        CASE,
+        "-p",
+        "fcfs-backlog,random",
+        "-n",
+        "4",
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: Value = serde_json::from_str(&stdout(&o)).unwrap();
+    let per_line = v["lines"].as_array().unwrap();
+    assert_eq!(per_line.len(), 3);
+    assert!(per_line[0]["line_file"]
+        .as_str()
+        .unwrap()
+        .ends_with("line-000.yaml"));
+    assert!(per_line[2]["line_file"]
+        .as_str()
+        .unwrap()
+        .ends_with("paper-case-study.yaml"));
+    let mut att = Vec::new();
+    for l in per_line {
+        let ps = l["policies"].as_array().unwrap();
+        assert_eq!(ps.len(), 2);
+        assert_eq!(ps[0]["policy"], "fcfs-backlog");
+        for p in ps {
+            let a = num(p, "attainment");
+            assert!(a > 0.2 && a <= 1.0 + 1e-9, "{a}");
+        }
+        att.push(num(&ps[0], "attainment"));
+    }
+    let mean = att.iter().sum::<f64>() / 3.0;
+    let over = &v["attainment_over_lines"][0];
+    assert!((num(over, "mean") - mean).abs() < 1e-12);
+    assert_eq!(v["attainment_paired_vs_reference"][0]["mean"], 0.0);
+    // The Markdown table has a row per line and the summary rows.
+    let o = fmsched(&[
+        "report",
+        &lines.display().to_string(),
+        "-p",
+        "nearest",
+        "-n",
+        "2",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let out = stdout(&o);
+    assert_eq!(
+        out.lines().filter(|l| l.starts_with("| random-4-")).count(),
+        2,
+        "{out}"
+    );
+    assert!(out.contains("mean over lines"), "{out}");
+    let empty = dir.join("empty");
+    std::fs::create_dir_all(&empty).unwrap();
+    let o = fmsched(&["report", &empty.display().to_string()]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("no *.yaml"), "{}", stderr(&o));
+}

@@ -1,9 +1,9 @@
 //! `fmsched compare`: several policies on the same seeds (common random
 //! numbers), with paired differences against the first.
 
-use crate::simulate::{counts, known_rules, pm, resolve_policy, run_batch, MAX_EPISODES};
+use crate::simulate::{counts, pm, resolve_policy, run_batch, MAX_EPISODES};
 use fmsched::eval::{self, Stat, Summary};
-use fmsched::{config, EpisodeMetrics, Error, Result, RuleKind};
+use fmsched::{config, EpisodeMetrics, Result};
 use serde_json::{json, Value};
 use std::fmt::Write as _;
 use std::path::PathBuf;
@@ -55,28 +55,7 @@ const METRICS: [Metric; 4] = [
 
 pub fn run(args: CompareArgs) -> Result<()> {
     let line = Arc::new(config::load_line(&args.line)?);
-    let names: Vec<String> = if args.policies.is_empty() {
-        let mut v = vec![RuleKind::FcfsBacklog.name().to_string()];
-        v.extend(
-            RuleKind::ALL
-                .iter()
-                .filter(|k| **k != RuleKind::FcfsBacklog)
-                .map(|k| k.name().to_string()),
-        );
-        v
-    } else {
-        args.policies.clone()
-    };
-    if let Some(empty) = names.iter().position(|n| n.trim().is_empty()) {
-        return Err(Error::InvalidArgument {
-            name: "--policies".into(),
-            message: format!(
-                "entry {} is empty; give rules ({}) or policy files separated by commas",
-                empty + 1,
-                known_rules()
-            ),
-        });
-    }
+    let names = crate::report::policy_names(&args.policies)?;
     let choices = names
         .iter()
         .map(|n| resolve_policy(n, &line))

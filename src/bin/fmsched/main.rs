@@ -10,6 +10,7 @@
 mod check;
 mod compare;
 mod gen_lines;
+mod report;
 mod simulate;
 #[cfg(feature = "train")]
 mod train;
@@ -46,6 +47,9 @@ enum Command {
     Compare(compare::CompareArgs),
     /// Write random valid lines drawn from the paper's ranges (spec section 8).
     GenLines(gen_lines::GenLinesArgs),
+    /// Run policies over many lines (e.g. from gen-lines) and print a
+    /// Markdown table of attainment per line and over all lines.
+    Report(report::ReportArgs),
     /// Train a policy on a line: modified MADDPG (the paper's), MADDPG, DDPG
     /// or DQN (needs the default feature `train`).
     #[cfg(feature = "train")]
@@ -90,6 +94,7 @@ fn main() -> ExitCode {
         Command::Simulate(a) => simulate::run(a),
         Command::Compare(a) => compare::run(a),
         Command::GenLines(a) => gen_lines::run(a),
+        Command::Report(a) => report::run(a),
         #[cfg(feature = "train")]
         Command::Train(a) => train::run(*a),
     };
