@@ -414,6 +414,47 @@ proptest! {
             prop_assert!(r.is_ok(), "{kind:?}: {}\n{}", r.unwrap_err(), def.to_yaml());
         }
     }
+
+    /// Arbitrary action indices, in range or not, through the strict API
+    /// (errors are fine, they must change nothing) and the training one
+    /// (infeasible means wait), robots in any order, some never asked:
+    /// the invariants hold throughout and the episode ends at the horizon.
+    #[test]
+    fn arbitrary_actions_never_break_the_simulator(def in arb_line_def(), seed in any::<u64>()) {
+        use rand::{Rng, SeedableRng};
+        let line = def.build();
+        let mut g = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let mut sim = Sim::new(line.clone(), seed);
+        let a_n = line.n_actions();
+        let mut steps = 0u64;
+        while !sim.done() {
+            for _ in 0..g.random_range(0..=2 * line.n_robots()) {
+                let r = g.random_range(0..line.n_robots() + 1);
+                let a = g.random_range(0..a_n + 2);
+                if g.random_bool(0.5) {
+                    let before = snapshot(&sim);
+                    if sim.act(r, a).is_err() {
+                        prop_assert_eq!(snapshot(&sim), before);
+                    }
+                } else {
+                    let done = sim.act_or_wait(r, a);
+                    prop_assert!(done == a || done == a_n - 1);
+                }
+                let c = check_state(&sim);
+                prop_assert!(c.is_ok(), "{}\n{}", c.unwrap_err(), def.to_yaml());
+            }
+            let t = sim.time_s();
+            let step = sim.advance();
+            prop_assert!(step.time_s >= t);
+            let c = check_state(&sim).and_then(|_| check_epoch(&sim));
+            prop_assert!(c.is_ok(), "{}\n{}", c.unwrap_err(), def.to_yaml());
+            steps += 1;
+            prop_assert!(steps < 10_000_000, "the episode does not end");
+        }
+        prop_assert_eq!(sim.time_s(), line.horizon_s);
+        let m = sim.metrics();
+        prop_assert!(m.satisfied.iter().sum::<f64>() <= m.bound + 1e-6);
+    }
 }
 
 /// The case study at full length under every rule, a few seeds: the bound
