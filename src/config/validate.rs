@@ -7,6 +7,10 @@ use crate::error::Issue;
 use crate::line::{Buffer, Demand, Line, Machine, Product, RewardWeights};
 use std::collections::HashMap;
 
+/// Longest episode accepted, hours (about eleven years): longer ones are
+/// almost certainly a unit mistake, and would make an episode run for ever.
+pub const MAX_HORIZON_H: f64 = 100_000.0;
+
 struct Issues(Vec<Issue>);
 
 impl Issues {
@@ -61,7 +65,15 @@ pub fn validate(file: LineFile) -> Result<Line, Vec<Issue>> {
     if file.name.trim().is_empty() {
         is.push("name", "must not be empty");
     }
-    is.positive("horizon_h", file.horizon_h);
+    if is.positive("horizon_h", file.horizon_h) && file.horizon_h > MAX_HORIZON_H {
+        is.push(
+            "horizon_h",
+            format!(
+                "at most {MAX_HORIZON_H} hours (an episode is one shift or run), got {}",
+                file.horizon_h
+            ),
+        );
+    }
     is.non_negative("travel_s", file.travel_s);
 
     let m = file.machines.len();
@@ -208,8 +220,10 @@ pub fn validate(file: LineFile) -> Result<Line, Vec<Issue>> {
         let (mtbf_s, mttr_s) = match (mc.mtbf_min, mc.mttr_min) {
             (None, None) => (None, 0.0),
             (Some(b), Some(r)) => {
-                let okb = is.positive(format!("{path}.mtbf_min"), b);
-                let okr = is.positive(format!("{path}.mttr_min"), r);
+                let okb = is.positive(format!("{path}.mtbf_min"), b)
+                    && is.positive(format!("{path}.mtbf_min"), b * 60.0);
+                let okr = is.positive(format!("{path}.mttr_min"), r)
+                    && is.positive(format!("{path}.mttr_min"), r * 60.0);
                 if okb && okr {
                     (Some(b * 60.0), r * 60.0)
                 } else {

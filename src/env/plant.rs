@@ -74,24 +74,25 @@ impl PlantState<'_> {
             ));
         }
         for (j, ms) in self.machines.iter().enumerate() {
-            let p = format!("state.machines[{j}]");
+            // The path is built only on the error path: no allocation per call.
+            let p = || format!("state.machines[{j}]");
             if ms.up > 1 || ms.assigned > 1 || ms.finished > 1 {
-                return Err(Error::arg(p, "up, assigned and finished must be 0 or 1"));
+                return Err(Error::arg(p(), "up, assigned and finished must be 0 or 1"));
             }
             if ms.product < -1 || ms.product >= l as i32 {
                 return Err(Error::arg(
-                    format!("{p}.product"),
+                    format!("{}.product", p()),
                     format!("{} is not -1 or a product index below {l}", ms.product),
                 ));
             }
             if ms.product >= 0 && !line.routed(ms.product as usize, j) {
                 return Err(Error::arg(
-                    format!("{p}.product"),
+                    format!("{}.product", p()),
                     format!("product {} is not routed through machine {j}", ms.product),
                 ));
             }
             if ms.finished == 1 && ms.product < 0 {
-                return Err(Error::arg(p, "finished is 1 but the machine is empty"));
+                return Err(Error::arg(p(), "finished is 1 but the machine is empty"));
             }
         }
         for b in 0..nb {
