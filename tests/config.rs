@@ -428,20 +428,37 @@ fn unknown_fields_are_errors() {
 
 #[test]
 fn yaml_syntax_error_names_line_and_column() {
-    // Line 5 (1-based) gets an unclosed flow mapping.
-    let mut lines: Vec<String> = case_study_yaml().lines().map(String::from).collect();
-    let k = lines.iter().position(|l| l.starts_with("robots:")).unwrap();
-    lines[k] = "robots: {count: 2, start: [S1, S1]".into();
-    let msg = yaml_error(&lines.join("\n"));
-    assert!(msg.contains("line"), "{msg}");
-    assert!(msg.contains("column"), "{msg}");
-    // The line number is a number in the message.
-    assert!(msg.chars().any(|c| c.is_ascii_digit()), "{msg}");
-    // A tab indentation and a bad scalar type, too.
+    let base = case_study_yaml();
+    let line_of = |needle: &str| base.lines().position(|l| l.contains(needle)).unwrap() + 1;
+    // An unclosed flow mapping on the robots line: the parser notices at
+    // the start of the next line.
+    let yaml = base.replacen("[S1, S1]}", "[S1, S1]", 1);
+    let msg = yaml_error(&yaml);
+    let want = format!("line {}, column 1", line_of("robots:") + 1);
+    assert!(msg.contains(&want), "{msg} (want {want})");
+    // A value of the wrong type, at its own position.
+    let msg = yaml_error(&base.replacen("horizon_h: 8", "horizon_h: eight", 1));
+    let want = format!("line {}, column 12", line_of("horizon_h"));
+    assert!(msg.contains(&want), "{msg} (want {want})");
+    // A tab in the indentation.
+    let yaml = base.replacen(
+        "  - {capacity: 25}\n",
+        "  - {capacity: 25}\n\t- {capacity: 25}\n",
+        1,
+    );
+    let msg = yaml_error(&yaml);
+    let want = format!("line {}, column", line_of("{capacity: 25}") + 1);
+    assert!(msg.contains(&want), "{msg} (want {want})");
+    // An unknown field, with its line.
+    let msg = yaml_error(&base.replacen("travel_s: 5", "travel_s: 5\ncolour: red", 1));
+    let want = format!("line {}", line_of("travel_s") + 1);
+    assert!(
+        msg.contains("colour") && msg.contains(&want),
+        "{msg} (want {want})"
+    );
+    // Not YAML at all.
     let msg = yaml_error("name: x\nhorizon_h: [1\n");
     assert!(msg.contains("line") && msg.contains("column"), "{msg}");
-    let msg = yaml_error(&case_study_yaml().replacen("horizon_h: 8", "horizon_h: eight", 1));
-    assert!(msg.contains("line"), "{msg}");
 }
 
 #[test]
