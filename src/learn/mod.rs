@@ -198,3 +198,37 @@ pub fn train(
 
 #[cfg(test)]
 mod tests;
+
+/// Gradient updates in isolation, for the benchmark (`benches/train.rs`):
+/// a learner whose replay holds one episode of uniform exploration.
+#[doc(hidden)]
+pub struct UpdateBench {
+    t: trainer::Trainer,
+    rng: rand_chacha::ChaCha8Rng,
+}
+
+impl UpdateBench {
+    /// `algo` on `line` with `hyper`, the replay filled by one episode.
+    pub fn new(line: &Arc<Line>, algo: Algo, obs: ObsLayout, hyper: &HyperParams) -> Result<Self> {
+        let h = HyperParams {
+            warmup: usize::MAX,
+            ..hyper.clone()
+        };
+        let mut t = trainer::Trainer::new(line, algo, obs, &h, 0)?;
+        t.run_episode()?;
+        Ok(UpdateBench {
+            t,
+            rng: <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(1),
+        })
+    }
+
+    /// One gradient update on a freshly sampled minibatch.
+    pub fn update(&mut self) -> Result<()> {
+        let b = self.t.replay.sample(self.t.h.batch, &mut self.rng);
+        self.t
+            .learner
+            .update(&b, &mut self.rng)
+            .map(|_| ())
+            .map_err(|e| Error::Train(e.to_string()))
+    }
+}

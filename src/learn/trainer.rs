@@ -273,9 +273,9 @@ impl Trainer {
         let st = self.sim.plant_state();
         let w = &self.line.reward.delay;
         let mut phi = 0.0;
-        for l in 0..self.line.n_products() {
+        for (l, wl) in w.iter().enumerate() {
             let gap = st.demand[l] - st.produced[l] - self.sim.wip(l);
-            phi -= w[l] * gap.abs();
+            phi -= wl * gap.abs();
         }
         self.h.shaping * phi
     }
