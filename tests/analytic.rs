@@ -598,3 +598,71 @@ fn reward_follows_eq_6() {
         }
     }
 }
+
+/// The LP bound of spec 7 on cases solvable by hand.
+#[test]
+fn upper_bound_by_hand() {
+    use fmsched::bound::{expected_upper_bound, upper_bound};
+    let close = |a: f64, b: f64| (a - b).abs() < 1e-6 * (1.0 + b.abs());
+    // One machine, CT 85, no failures: min(D, H / CT).
+    let mut d = LineDef::serial(&[(15.0, 60.0, 10.0)], 1, 1);
+    d.buffers.clear();
+    d.horizon_h = 8.0;
+    let line = d.build();
+    assert!(close(
+        upper_bound(&line, &[0.0], &[1000.0]).unwrap(),
+        28800.0 / 85.0
+    ));
+    assert!(close(upper_bound(&line, &[0.0], &[100.0]).unwrap(), 100.0));
+    // Downtime takes machine time away: (H - down) / CT.
+    assert!(close(
+        upper_bound(&line, &[8800.0], &[1000.0]).unwrap(),
+        20000.0 / 85.0
+    ));
+    // Two machines of CT 30 (T_l + T_u = 25 each), one robot: the robot
+    // needs 50 s per unit, so H / 50 = 576 < H / 30 = 960.
+    let mut d = LineDef::serial(&[(15.0, 5.0, 10.0), (15.0, 5.0, 10.0)], 5, 1);
+    d.horizon_h = 8.0;
+    let line = d.build();
+    assert!(close(
+        upper_bound(&line, &[0.0, 0.0], &[5000.0]).unwrap(),
+        576.0
+    ));
+    // Two robots: the machines bind again, 960.
+    d.robots = 2;
+    let line2 = d.build();
+    assert!(close(
+        upper_bound(&line2, &[0.0, 0.0], &[5000.0]).unwrap(),
+        960.0
+    ));
+    // Initial parts past S1 need no time on S1: with 4 parts in B1 and S1
+    // down all shift, exactly those 4 can still come out.
+    d.buffers[0].initial = vec![("P1".into(), 4)];
+    let line3 = d.build();
+    assert!(close(
+        upper_bound(&line3, &[28800.0, 0.0], &[5000.0]).unwrap(),
+        4.0
+    ));
+    // The case study with expected downtime and demand: S1 carries every
+    // unit at CT 85 in e_1 H = 16/21 * 28800 s, i.e. 258.1 units; S3
+    // carries P1 and P3 at 95 s in 22/26 H (256.5); expected demand is
+    // 3 * 85.33 = 256, which binds.
+    let cs = case_study();
+    assert!(close(expected_upper_bound(&cs).unwrap(), 256.0));
+    // P1 only: 200 demanded is within every machine's capacity; with 300
+    // demanded, S3 (P1 at 95 s in 22/26 H: 256.5) binds before S1 (258.1).
+    let down: Vec<f64> = cs
+        .machines
+        .iter()
+        .map(|m| (1.0 - m.efficiency()) * cs.horizon_s)
+        .collect();
+    assert!(close(
+        upper_bound(&cs, &down, &[200.0, 0.0, 0.0]).unwrap(),
+        200.0
+    ));
+    let s3 = 22.0 / 26.0 * 28800.0 / 95.0;
+    assert!(close(
+        upper_bound(&cs, &down, &[300.0, 0.0, 0.0]).unwrap(),
+        s3
+    ));
+}
