@@ -622,3 +622,162 @@ fn cmake_package_builds_the_gateways() {
     let st = run_ok(Command::new(build_dir.join("simulate_static")).arg(case_study()));
     assert!(field(&st, "production")[0] > 0.0);
 }
+
+/// Counts heap allocations per thread, for the no-allocation check below.
+struct CountingAlloc;
+
+thread_local! {
+    static ALLOCS: std::cell::Cell<u64> = const { std::cell::Cell::new(0) };
+}
+
+unsafe impl std::alloc::GlobalAlloc for CountingAlloc {
+    unsafe fn alloc(&self, layout: std::alloc::Layout) -> *mut u8 {
+        let _ = ALLOCS.try_with(|c| c.set(c.get() + 1));
+        std::alloc::System.alloc(layout)
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: std::alloc::Layout) {
+        std::alloc::System.dealloc(ptr, layout)
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: std::alloc::Layout, size: usize) -> *mut u8 {
+        let _ = ALLOCS.try_with(|c| c.set(c.get() + 1));
+        std::alloc::System.realloc(ptr, layout, size)
+    }
+}
+
+#[global_allocator]
+static GLOBAL: CountingAlloc = CountingAlloc;
+
+#[test]
+fn decide_state_through_the_abi_allocates_nothing_after_the_first_call() {
+    use fmsched::ffi::*;
+    let yaml = std::fs::read_to_string(case_study()).unwrap();
+    let bytes = std::fs::read(policy_path()).unwrap();
+    unsafe {
+        let mut line: *mut FmsLine = std::ptr::null_mut();
+        let mut policy: *mut FmsPolicy = std::ptr::null_mut();
+        let mut sim: *mut FmsSim = std::ptr::null_mut();
+        assert_eq!(
+            fms_line_from_yaml(yaml.as_ptr().cast(), yaml.len(), &mut line),
+            FmsStatus::FMS_OK
+        );
+        assert_eq!(
+            fms_policy_load_bytes(bytes.as_ptr(), bytes.len(), &mut policy),
+            FmsStatus::FMS_OK
+        );
+        assert_eq!(fms_sim_new(line, 9, &mut sim), FmsStatus::FMS_OK);
+        let mut state = std::mem::MaybeUninit::<FmsPlantState>::uninit();
+        assert_eq!(
+            fms_sim_plant_state(sim, state.as_mut_ptr()),
+            FmsStatus::FMS_OK
+        );
+        let state = state.assume_init();
+        let mut out = FmsAssignment {
+            action: 0,
+            machine: 0,
+            product: 0,
+        };
+        // The first call on this thread sizes its scratch space.
+        assert_eq!(
+            fms_policy_decide_state(policy, line, &state, 0, &mut out),
+            FmsStatus::FMS_OK
+        );
+        let first = out;
+        let before = ALLOCS.with(|c| c.get());
+        for _ in 0..1000 {
+            let st = fms_policy_decide_state(policy, line, &state, 0, &mut out);
+            assert_eq!(st, FmsStatus::FMS_OK);
+        }
+        let after = ALLOCS.with(|c| c.get());
+        assert_eq!(after - before, 0, "allocations in 1000 decisions");
+        assert_eq!(out, first);
+        let mut via_sim = u32::MAX;
+        assert_eq!(
+            fms_policy_decide_sim(policy, sim, 0, &mut via_sim),
+            FmsStatus::FMS_OK
+        );
+        assert_eq!(via_sim, first.action);
+        // The counter works: a failing call (which formats its message) allocates.
+        let st = fms_policy_decide_state(policy, line, &state, 99, &mut out);
+        assert_eq!(st, FmsStatus::FMS_INVALID_ARGUMENT);
+        assert!(ALLOCS.with(|c| c.get()) > after);
+        fms_sim_free(sim);
+        fms_policy_free(policy);
+        fms_line_free(line);
+    }
+}
+
+unsafe extern "C" fn cancel_after_first(
+    user_data: *mut std::ffi::c_void,
+    episode: u64,
+    episodes: u64,
+    reward: f64,
+    satisfaction: f64,
+) -> i32 {
+    let seen = &mut *user_data.cast::<Vec<(u64, u64, f64, f64)>>();
+    seen.push((episode, episodes, reward, satisfaction));
+    1
+}
+
+#[test]
+fn fms_train_reports_progress_and_cancels_with_valid_files() {
+    use fmsched::ffi::*;
+    // A short shift and small networks, so that one episode is quick.
+    let yaml = std::fs::read_to_string(case_study())
+        .unwrap()
+        .replace("horizon_h: 8", "horizon_h: 0.5")
+        + "training: {hidden: [16], demand_hidden: 8, batch: 16, warmup: 32, replay: 1000}\n";
+    let out_dir = work_dir().join("train-out");
+    let out_c = std::ffi::CString::new(out_dir.to_str().unwrap()).unwrap();
+    unsafe {
+        let mut line: *mut FmsLine = std::ptr::null_mut();
+        assert_eq!(
+            fms_line_from_yaml(yaml.as_ptr().cast(), yaml.len(), &mut line),
+            FmsStatus::FMS_OK,
+            "{:?}",
+            std::ffi::CStr::from_ptr(fms_last_error())
+        );
+        let mut opts = std::mem::MaybeUninit::<FmsTrainOptions>::uninit();
+        assert_eq!(
+            fms_train_options_default(opts.as_mut_ptr()),
+            FmsStatus::FMS_OK
+        );
+        let mut opts = opts.assume_init();
+        opts.episodes = 3;
+        opts.seed = 11;
+        let mut seen: Vec<(u64, u64, f64, f64)> = Vec::new();
+        let st = fms_train(
+            line,
+            &opts,
+            Some(cancel_after_first),
+            (&mut seen as *mut Vec<(u64, u64, f64, f64)>).cast(),
+            out_c.as_ptr(),
+        );
+        let msg = std::ffi::CStr::from_ptr(fms_last_error())
+            .to_string_lossy()
+            .into_owned();
+        if fms_has_training() == 0 {
+            assert_eq!(st, FmsStatus::FMS_UNSUPPORTED, "{msg}");
+            assert!(seen.is_empty());
+        } else {
+            assert_eq!(st, FmsStatus::FMS_CANCELLED, "{msg}");
+            assert_eq!(seen.len(), 1, "the callback runs once, then cancels");
+            let (episode, episodes, reward, satisfaction) = seen[0];
+            assert_eq!((episode, episodes), (1, 3));
+            assert!(reward.is_finite() && (0.0..=1.0).contains(&satisfaction));
+            // The files saved on cancel are valid: the policy loads and fits.
+            let policy_file =
+                std::ffi::CString::new(out_dir.join("policy.safetensors").to_str().unwrap())
+                    .unwrap();
+            let mut policy: *mut FmsPolicy = std::ptr::null_mut();
+            assert_eq!(
+                fms_policy_load(policy_file.as_ptr(), &mut policy),
+                FmsStatus::FMS_OK,
+                "{:?}",
+                std::ffi::CStr::from_ptr(fms_last_error())
+            );
+            assert_eq!(fms_policy_check_line(policy, line), FmsStatus::FMS_OK);
+            fms_policy_free(policy);
+        }
+        fms_line_free(line);
+    }
+}

@@ -4,6 +4,7 @@
 
 use super::{slice, FfiError, FfiResult};
 use crate::env::{Action, MachineState, PlantState};
+use crate::error::Result;
 use crate::line::Line;
 
 /// The plant in plain terms, as a gateway knows it: the library derives the
@@ -127,5 +128,175 @@ impl FmsPlantState {
             produced: slice(self.produced, l, "state.produced")?,
         };
         Ok(state)
+    }
+}
+
+/// Check `state` against `line` as [`PlantState::check`] does, without
+/// allocating when it is valid (that check formats a field name per machine
+/// even on success). Only a state this function cannot vouch for goes
+/// through [`PlantState::check`], for its message; the fast path is sound:
+/// it accepts nothing that `check` refuses.
+pub(crate) fn check_state(line: &Line, state: &PlantState<'_>) -> Result<()> {
+    if valid_without_alloc(line, state) {
+        Ok(())
+    } else {
+        state.check(line)
+    }
+}
+
+fn valid_without_alloc(line: &Line, s: &PlantState<'_>) -> bool {
+    let (m, l, nb, n) = (
+        line.n_machines(),
+        line.n_products(),
+        line.n_buffers(),
+        line.n_robots(),
+    );
+    if s.machines.len() != m
+        || s.buffer_parts.len() != nb * l
+        || s.buffer_free.len() != nb
+        || s.robot_machine.len() != n
+        || s.robot_busy.len() != n
+        || s.demand.len() != l
+        || s.produced.len() != l
+        || !s.time_s.is_finite()
+        || s.time_s < 0.0
+    {
+        return false;
+    }
+    for (j, ms) in s.machines.iter().enumerate() {
+        if ms.up > 1 || ms.assigned > 1 || ms.finished > 1 {
+            return false;
+        }
+        if ms.product < -1 || ms.product >= l as i32 {
+            return false;
+        }
+        if ms.product >= 0 && !line.routed(ms.product as usize, j) {
+            return false;
+        }
+        if ms.finished == 1 && ms.product < 0 {
+            return false;
+        }
+    }
+    for b in 0..nb {
+        let mut sum = s.buffer_free[b] as u64;
+        for k in 0..l {
+            let parts = s.buffer_parts[b * l + k];
+            if parts > 0 && !line.routed(k, b + 1) {
+                return false;
+            }
+            sum += parts as u64;
+        }
+        if sum > line.buffers[b].capacity as u64 {
+            return false;
+        }
+    }
+    if s.robot_machine.iter().any(|&r| r as usize >= m) || s.robot_busy.iter().any(|&b| b > 1) {
+        return false;
+    }
+    s.demand
+        .iter()
+        .chain(s.produced)
+        .all(|v| v.is_finite() && *v >= 0.0)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::env::MachineState;
+    use crate::sim::rng::Stream;
+    use crate::sim::Sim;
+    use std::sync::Arc;
+
+    /// The fast check agrees with `PlantState::check` on sim states and on
+    /// every kind of corruption of them.
+    #[test]
+    fn fast_check_agrees_with_the_full_check() {
+        let line = Arc::new(
+            crate::config::load_line(concat!(
+                env!("CARGO_MANIFEST_DIR"),
+                "/examples/lines/paper-case-study.yaml"
+            ))
+            .unwrap(),
+        );
+        let mut sim = Sim::new(line.clone(), 3);
+        let mut rng = Stream::new(5, 99);
+        let mut mask = vec![false; line.n_actions()];
+        let (mut valid, mut invalid) = (0, 0);
+        while !sim.done() {
+            let ps = sim.plant_state();
+            for _ in 0..20 {
+                let mut machines: Vec<MachineState> = ps.machines.to_vec();
+                let mut parts = ps.buffer_parts.to_vec();
+                let mut free = ps.buffer_free.to_vec();
+                let mut rm = ps.robot_machine.to_vec();
+                let mut busy = ps.robot_busy.to_vec();
+                let mut demand = ps.demand.to_vec();
+                let mut produced = ps.produced.to_vec();
+                let mut time_s = ps.time_s;
+                let j = rng.below(machines.len());
+                match rng.below(12) {
+                    0 => machines[j].up = rng.below(3) as u8,
+                    1 => machines[j].assigned = rng.below(3) as u8,
+                    2 => machines[j].finished = rng.below(3) as u8,
+                    3 => machines[j].product = rng.below(5) as i32 - 2,
+                    4 => {
+                        let k = rng.below(parts.len());
+                        parts[k] = rng.below(30) as u32;
+                    }
+                    5 => {
+                        let b = rng.below(free.len());
+                        free[b] = rng.below(30) as u32;
+                    }
+                    6 => {
+                        let i = rng.below(rm.len());
+                        rm[i] = rng.below(6) as u32;
+                    }
+                    7 => {
+                        let i = rng.below(busy.len());
+                        busy[i] = rng.below(3) as u8;
+                    }
+                    8 => {
+                        let i = rng.below(demand.len());
+                        demand[i] = [-1.0, f64::NAN, 3.0][rng.below(3)];
+                    }
+                    9 => {
+                        let i = rng.below(produced.len());
+                        produced[i] = [-0.5, f64::INFINITY, 7.0][rng.below(3)];
+                    }
+                    10 => time_s = [-1.0, f64::NAN, 100.0][rng.below(3)],
+                    _ => {}
+                }
+                let short = rng.below(40) == 0;
+                let s = PlantState {
+                    time_s,
+                    machines: if short { &machines[1..] } else { &machines },
+                    buffer_parts: &parts,
+                    buffer_free: &free,
+                    robot_machine: &rm,
+                    robot_busy: &busy,
+                    demand: &demand,
+                    produced: &produced,
+                };
+                let fast = valid_without_alloc(&line, &s);
+                assert_eq!(fast, s.check(&line).is_ok(), "{s:?}");
+                assert_eq!(check_state(&line, &s).is_ok(), fast);
+                if fast {
+                    valid += 1;
+                } else {
+                    invalid += 1;
+                }
+            }
+            for k in 0..sim.pending().len() {
+                let r = sim.pending()[k] as usize;
+                sim.action_mask(r, &mut mask);
+                let a = mask.iter().position(|&ok| ok).unwrap();
+                sim.act(r, a).unwrap();
+            }
+            sim.advance();
+        }
+        assert!(
+            valid > 1000 && invalid > 1000,
+            "{valid} valid, {invalid} invalid"
+        );
     }
 }
