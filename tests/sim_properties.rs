@@ -705,3 +705,102 @@ fn no_loading_starts_on_a_down_machine() {
         "the part left B1 while S2 was down"
     );
 }
+
+/// fcfs-backlog as issue 2 words it, on the public API: among the machines
+/// with a feasible task for this robot, the one that became ready first
+/// (ties: lower index); there, at the first machine the feasible type with
+/// the largest `D_l - Y_l - WIP_l`, elsewhere the largest `D_l - Y_l`
+/// (ties: lower index); unload only when nothing can be loaded.
+fn spec_fcfs(sim: &Sim, mask: &[bool]) -> usize {
+    let line = sim.line();
+    let (m, n_l) = (line.n_machines(), line.n_products());
+    let lp1 = n_l + 1;
+    let ps = sim.plant_state();
+    let Some(j) = (0..m)
+        .filter(|&j| mask[j * lp1..(j + 1) * lp1].iter().any(|&x| x))
+        .min_by(|&a, &b| {
+            sim.ready_since(a)
+                .total_cmp(&sim.ready_since(b))
+                .then(a.cmp(&b))
+        })
+    else {
+        return line.n_actions() - 1;
+    };
+    let key = |l: usize| {
+        let k = ps.demand[l] - ps.produced[l];
+        if j == 0 {
+            k - sim.wip(l)
+        } else {
+            k
+        }
+    };
+    let load = (0..n_l)
+        .filter(|&l| mask[j * lp1 + l])
+        .min_by(|&a, &b| key(b).total_cmp(&key(a)).then(a.cmp(&b)));
+    match load {
+        Some(l) => j * lp1 + l,
+        None => j * lp1 + n_l,
+    }
+}
+
+/// The rule decides as its wording says, at every decision, on random
+/// lines and the case study; and a machine's ready time lies between the
+/// last time it was seen not ready and now.
+#[test]
+fn fcfs_backlog_follows_its_wording() {
+    let mut lines = vec![case_study()];
+    let mut runner = proptest::test_runner::TestRunner::deterministic();
+    for _ in 0..40 {
+        lines.push(
+            arb_line_def()
+                .new_tree(&mut runner)
+                .unwrap()
+                .current()
+                .build(),
+        );
+    }
+    for line in &lines {
+        for seed in 0..3 {
+            let mut sim = Sim::new(line.clone(), seed);
+            let mut rule = Rule::new(RuleKind::FcfsBacklog);
+            rule.reset(seed);
+            let mut mask = vec![false; line.n_actions()];
+            let m = line.n_machines();
+            let mut not_ready_at = vec![f64::NEG_INFINITY; m];
+            let mut look = |sim: &Sim| {
+                let ps = sim.plant_state();
+                for (j, seen) in not_ready_at.iter_mut().enumerate() {
+                    if ps.ready(j) {
+                        // It became ready at some event after the last look
+                        // that saw it not ready, and not in the future.
+                        let t = sim.ready_since(j);
+                        assert!(
+                            t <= sim.time_s() && t >= *seen,
+                            "machine {j}: ready since {t}"
+                        );
+                    } else {
+                        *seen = sim.time_s();
+                    }
+                }
+            };
+            while !sim.done() {
+                look(&sim);
+                for k in 0..sim.pending().len() {
+                    let r = sim.pending()[k] as usize;
+                    sim.action_mask(r, &mut mask);
+                    let a = rule.decide(&sim, r, &mask);
+                    assert_eq!(
+                        a,
+                        spec_fcfs(&sim, &mask),
+                        "{} seed {seed} t {}: robot {r}",
+                        line.name,
+                        sim.time_s()
+                    );
+                    sim.act(r, a).unwrap();
+                    look(&sim);
+                }
+                sim.advance();
+            }
+        }
+    }
+}
