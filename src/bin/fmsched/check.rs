@@ -13,8 +13,11 @@ pub struct CheckArgs {
 
 pub fn run(args: CheckArgs) -> Result<()> {
     let line = config::load_line(&args.line)?;
-    let bound = fmsched::bound::expected_upper_bound(&line)?;
-    crate::emit(&summary(&line, &args.line.display().to_string(), bound))
+    // The line is valid even if the LP fails: print what is known, then fail.
+    let bound = fmsched::bound::expected_upper_bound(&line);
+    let shown = bound.as_ref().copied().unwrap_or(f64::NAN);
+    crate::emit(&summary(&line, &args.line.display().to_string(), shown))?;
+    bound.map(|_| ())
 }
 
 fn num(x: f64) -> String {
@@ -195,6 +198,13 @@ pub fn summary(line: &Line, source: &str, bound: f64) -> String {
         num(line.ct_sc()),
         num(line.ppl_unit_s()),
     );
+    if bound.is_nan() {
+        let _ = writeln!(
+            o,
+            "expected upper bound per shift: not available (the LP failed)"
+        );
+        return o;
+    }
     let _ = writeln!(
         o,
         "expected upper bound per shift: {bound:.1} units ({:.2} per hour) of {:.1} demanded \
