@@ -108,7 +108,7 @@ impl Policy for Rule {
     }
 
     fn decide(&mut self, sim: &Sim, robot: usize, mask: &[bool]) -> usize {
-        let line = sim.line().clone();
+        let line = &**sim.line();
         let wait = line.n_actions() - 1;
         if self.kind == RuleKind::Random {
             let n = mask[..wait].iter().filter(|&&ok| ok).count();
@@ -126,7 +126,7 @@ impl Policy for Rule {
         let lp1 = line.n_products() + 1;
         if self.kind == RuleKind::OwPriority {
             self.ow.resize(line.n_machines(), 0.0);
-            props::opportunity_windows(&line, &sim.plant_state(), &mut self.ow);
+            props::opportunity_windows(line, &sim.plant_state(), &mut self.ow);
         }
         let ps = sim.plant_state();
         let pos = ps.robot_machine[robot] as f64;
