@@ -89,7 +89,7 @@ impl Default for HyperParams {
             eps_episodes: 30,
             gumbel_temp: 1.0,
             reward_scale: 0.01,
-            reward_rate_s: 60.0,
+            reward_rate_s: 600.0,
             no_idle: true,
             shaping: 10.0,
             grad_clip: 1.0,

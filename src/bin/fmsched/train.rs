@@ -99,7 +99,7 @@ pub struct TrainArgs {
     #[arg(long)]
     pub reward_scale: Option<f64>,
     /// Seconds per unit of the delay/surfeit cost rates; 0 = per decision
-    /// epoch as the simulator's reward [default: 60].
+    /// epoch as the simulator's reward [default: 600].
     #[arg(long)]
     pub reward_rate_s: Option<f64>,
     /// Weight of the potential-based shaping term, 0 = off [default: 10].
