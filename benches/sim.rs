@@ -28,6 +28,15 @@ use std::time::Instant;
 
 const SEEDS: u64 = 100;
 
+/// This thread's CPU time in seconds (Linux `schedstat`, nanoseconds), so
+/// the direct figure can also be given per CPU second on a shared machine;
+/// `None` elsewhere.
+fn thread_cpu_s() -> Option<f64> {
+    let s = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
+    let ns: f64 = s.split_whitespace().next()?.parse().ok()?;
+    Some(ns * 1e-9)
+}
+
 fn bench(c: &mut Criterion) {
     let line = Arc::new(load_line("examples/lines/paper-case-study.yaml").unwrap());
     let mut sim = Sim::new(line.clone(), 0);
@@ -50,6 +59,7 @@ fn bench(c: &mut Criterion) {
     for (label, with_bound) in [("without bound", false), ("with bound", true)] {
         let (mut dec, mut events) = (0u64, 0u64);
         let t0 = Instant::now();
+        let c0 = thread_cpu_s();
         for i in 0..2000u64 {
             run_episode(&mut sim, &mut rule, i % SEEDS, &mut mask).unwrap();
             let m = if with_bound {
@@ -62,12 +72,14 @@ fn bench(c: &mut Criterion) {
             black_box(m);
         }
         let wall = t0.elapsed().as_secs_f64();
+        let cpu = thread_cpu_s().zip(c0).map(|(c1, c0)| c1 - c0);
         println!(
-            "direct, {label}: {:.0} decisions/s, {:.0} events/s, {:.1} us/episode, {:.0} decisions/episode",
+            "direct, {label}: {:.0} decisions/s, {:.0} events/s, {:.1} us/episode, {:.0} decisions/episode; per CPU second: {}",
             dec as f64 / wall,
             events as f64 / wall,
             wall / 2000.0 * 1e6,
-            dec as f64 / 2000.0
+            dec as f64 / 2000.0,
+            cpu.map_or("n/a".to_string(), |c| format!("{:.0} decisions/s", dec as f64 / c))
         );
     }
 
