@@ -17,12 +17,16 @@
 //! - demand: Poisson, at a fraction `f` in `[0.80, 0.95]` (rounded to 0.01) of
 //!   the line's capacity for that mix, rounded to 0.1 units/h. The capacity is
 //!   the largest rate of the mix that every resource can serve on average:
-//!   `min_j e_j * 3600 / sum_l mix_l CT_jl` over the machines and
-//!   `n * 3600 / sum_l mix_l sum_{j on route l} (T_l,j + T_u,j)` for the robots
-//!   (this is the expected upper bound of spec 7 per hour when demand is not
-//!   the limit). The paper's case study runs at about 0.99 of it; `f < 1`
-//!   keeps random lines loaded but feasible before travel, blocking and
-//!   starvation, which the capacity ignores, take their share;
+//!   `min_j e_j * 3600 / sum_l mix_l CT_jl` over the machines, and for the
+//!   robots `n * 3600 / sum_l mix_l sum_{j on route l} (T_l,j + T_u,j + d T_travel)`,
+//!   where `d` is the mean distance in machine positions between two robot
+//!   tasks drawn independently from where the tasks are (one task per machine
+//!   on a route per unit). Without that travel allowance, which the bound of
+//!   spec 7 leaves out, lines of many machines and one robot were given demand
+//!   no schedule could meet (attainment about 0.35 under every rule). The
+//!   paper's case study runs at about 0.99 of this capacity; `f < 1` keeps
+//!   random lines loaded but feasible before blocking, starvation and robots
+//!   waiting for each other take their share;
 //! - horizon 8 h; reward weights `ppl: 1`, `delay: 1` and `surfeit: 0` per type.
 //!
 //! The same `(seed, index)` gives the same line on every platform (ChaCha8,
@@ -112,25 +116,7 @@ pub fn random_line(seed: u64, index: u64) -> LineFile {
 
     let mix_sum: f64 = mix.iter().sum();
     let share: Vec<f64> = mix.iter().map(|x| x / mix_sum).collect();
-    let pt = |mc: &MachineSpec| match mc.processing_s {
-        ProcessingSpec::All(t) => t,
-        // Not drawn here; kept total so the function stays obviously right.
-        ProcessingSpec::PerType(ref map) => map.values().copied().fold(0.0, f64::max),
-    };
-    let mut capacity_per_h = f64::INFINITY;
-    let mut robot_s = 0.0;
-    for (j, mc) in machines.iter().enumerate() {
-        let ct = pt(mc) + mc.load_s + mc.unload_s;
-        let work: f64 = (0..n_l).filter(|&l| on[l][j]).map(|l| share[l] * ct).sum();
-        let (mtbf, mttr) = (mc.mtbf_min.unwrap_or(1.0), mc.mttr_min.unwrap_or(0.0));
-        let e = mtbf / (mtbf + mttr);
-        capacity_per_h = capacity_per_h.min(e * 3600.0 / work);
-        robot_s += (0..n_l)
-            .filter(|&l| on[l][j])
-            .map(|l| share[l] * (mc.load_s + mc.unload_s))
-            .sum::<f64>();
-    }
-    capacity_per_h = capacity_per_h.min(robots as f64 * 3600.0 / robot_s);
+    let capacity_per_h = capacity_per_h(&machines, &on, &share, robots, travel_s);
     let rate_per_h = round_to(fraction * capacity_per_h, 0.1).max(0.1);
 
     LineFile {
@@ -157,6 +143,67 @@ pub fn random_line(seed: u64, index: u64) -> LineFile {
         bottleneck: None,
         training: None,
     }
+}
+
+/// Units per hour of the mix `share` that every resource can serve on
+/// average: each machine `j`, up a fraction `e_j` of the time, needs
+/// `sum_l share_l CT_jl` seconds per unit; the robots need, per unit, one task
+/// per machine on the route, each of `T_l + T_u` plus a travel allowance of
+/// `d * T_travel`, with `d` the mean distance (in machine positions) between
+/// two task locations drawn independently from the tasks' distribution over
+/// the machines. The allowance is what the spec-7 bound leaves out: without it
+/// a line of ten machines and one robot gets a demand it can never meet.
+/// `on[l][j]`: machine `j` on the route of type `l`.
+fn capacity_per_h(
+    machines: &[MachineSpec],
+    on: &[Vec<bool>],
+    share: &[f64],
+    robots: u32,
+    travel_s: f64,
+) -> f64 {
+    let m = machines.len();
+    let pt = |mc: &MachineSpec| match mc.processing_s {
+        ProcessingSpec::All(t) => t,
+        // Not drawn by this generator; the slowest type keeps the estimate safe.
+        ProcessingSpec::PerType(ref map) => map.values().copied().fold(0.0, f64::max),
+    };
+    // Tasks per unit of the mix at each machine.
+    let tasks: Vec<f64> = (0..m)
+        .map(|j| {
+            on.iter()
+                .zip(share)
+                .filter(|(route, _)| route[j])
+                .map(|(_, s)| s)
+                .sum()
+        })
+        .collect();
+    let total: f64 = tasks.iter().sum();
+    let mut distance = 0.0;
+    for (i, wi) in tasks.iter().enumerate() {
+        for (j, wj) in tasks.iter().enumerate() {
+            distance += wi * wj * i.abs_diff(j) as f64;
+        }
+    }
+    let distance = if total > 0.0 {
+        distance / (total * total)
+    } else {
+        0.0
+    };
+    let mut capacity = f64::INFINITY;
+    let mut robot_s = 0.0;
+    for (j, mc) in machines.iter().enumerate() {
+        let ct = pt(mc) + mc.load_s + mc.unload_s;
+        let (mtbf, mttr) = (mc.mtbf_min.unwrap_or(1.0), mc.mttr_min.unwrap_or(0.0));
+        let e = mtbf / (mtbf + mttr);
+        if tasks[j] > 0.0 {
+            capacity = capacity.min(e * 3600.0 / (tasks[j] * ct));
+        }
+        robot_s += tasks[j] * (mc.load_s + mc.unload_s + distance * travel_s);
+    }
+    if robot_s > 0.0 {
+        capacity = capacity.min(robots as f64 * 3600.0 / robot_s);
+    }
+    capacity
 }
 
 /// The YAML text of a line file (serde-saphyr).
@@ -200,30 +247,73 @@ mod tests {
         }
     }
 
+    /// The capacity of the module docs, recomputed from the validated line.
+    fn capacity_of(line: &crate::line::Line) -> f64 {
+        let (m, n_l) = (line.n_machines(), line.n_products());
+        let mix = &line.demand.mix;
+        let tasks: Vec<f64> = (0..m)
+            .map(|j| {
+                (0..n_l)
+                    .filter(|&l| line.routed(l, j))
+                    .map(|l| mix[l])
+                    .sum()
+            })
+            .collect();
+        let mut d = 0.0;
+        for i in 0..m {
+            for j in 0..m {
+                d += tasks[i] * tasks[j] * (i as f64 - j as f64).abs();
+            }
+        }
+        let total: f64 = tasks.iter().sum();
+        d /= total * total;
+        let mut cap = f64::INFINITY;
+        let mut robot = 0.0;
+        for (j, mc) in line.machines.iter().enumerate() {
+            let work: f64 = (0..n_l)
+                .filter(|&l| line.routed(l, j))
+                .map(|l| mix[l] * line.cycle_time(j, l))
+                .sum();
+            cap = cap.min(mc.efficiency() * 3600.0 / work);
+            robot += tasks[j] * (mc.load_s + mc.unload_s + d * line.travel_s);
+        }
+        cap.min(line.n_robots() as f64 * 3600.0 / robot)
+    }
+
     #[test]
     fn demand_is_a_fraction_of_capacity() {
-        // At the generated rate the expected bound is the whole expected
-        // demand (feasible); at 1.3 times the rate (> 1 / 0.80) the line's
-        // capacity binds; it is at least the mix's capacity, rate / f.
-        for i in 0..100 {
+        let mut robot_bound = 0;
+        for i in 0..200 {
             let f = random_line(3, i);
             let line = parse_line(&to_yaml(&f).unwrap(), "random").unwrap();
-            let d = line.demand.rate_per_h * HORIZON_H;
-            let base = crate::bound::expected_upper_bound(&line).unwrap();
+            let cap = capacity_of(&line);
+            let rate = line.demand.rate_per_h;
+            // f in [0.80, 0.95] (to 0.01), the rate rounded to 0.1.
             assert!(
-                (base - d).abs() < 1e-6 * d,
-                "line {i}: bound {base}, demand {d}"
+                rate >= 0.80 * cap - 0.051 && rate <= 0.95 * cap + 0.051,
+                "line {i}: rate {rate}, capacity {cap}"
             );
+            // Feasible for the bound: the whole expected demand.
+            let d = rate * HORIZON_H;
+            let bound = crate::bound::expected_upper_bound(&line).unwrap();
+            assert!(
+                (bound - d).abs() < 1e-6 * d,
+                "line {i}: bound {bound}, demand {d}"
+            );
+            // Where the robots' travel binds, the bound (no travel) would
+            // still take more: the allowance is what lowered the demand.
             let mut g = f.clone();
-            g.demand.rate_per_h *= 1.3;
-            let heavy = parse_line(&to_yaml(&g).unwrap(), "random").unwrap();
-            let cap = crate::bound::expected_upper_bound(&heavy).unwrap();
-            assert!(cap < 1.3 * d - 1e-6, "line {i}: capacity {cap}, demand {d}");
-            assert!(
-                cap >= d / LOAD_FRACTION.1 - 1.0,
-                "line {i}: capacity {cap}, demand {d}"
-            );
+            g.demand.rate_per_h = cap * 1.05;
+            let at_cap = parse_line(&to_yaml(&g).unwrap(), "random").unwrap();
+            let b = crate::bound::expected_upper_bound(&at_cap).unwrap();
+            if b > cap * 1.05 * HORIZON_H - 1e-6 {
+                robot_bound += 1;
+            }
         }
+        assert!(
+            robot_bound > 10,
+            "{robot_bound} lines limited by robot travel"
+        );
     }
 
     #[test]

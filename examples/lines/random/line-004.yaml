@@ -1,5 +1,5 @@
 # Random line 4 of seed 2026: fmsched gen-lines (paper's ranges, spec section 8;
-# demand: a fraction in [0.80, 0.95] of the capacity for the mix).
+# demand: a fraction in [0.80, 0.95] of the capacity for the mix, robot travel included).
 name: random-2026-004
 horizon_h: 8.0
 travel_s: 4.5

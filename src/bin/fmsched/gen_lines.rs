@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 #[derive(clap::Args)]
 #[command(
     after_help = "What is drawn and how the demand rate is chosen (a fraction in \
-[0.80, 0.95] of the line's capacity for its mix) is documented in fmsched::config::random. \
+[0.80, 0.95] of the line's capacity for its mix, with an allowance for robot travel) is documented in fmsched::config::random. \
 Files are named line-000.yaml, line-001.yaml, ...; existing files of those names are replaced."
 )]
 pub struct GenLinesArgs {
@@ -62,7 +62,7 @@ pub fn run(args: GenLinesArgs) -> Result<()> {
         let path = args.out.join(format!("line-{i:0width$}.yaml"));
         let text = format!(
             "# Random line {i} of seed {}: fmsched gen-lines (paper's ranges, spec section 8;\n\
-             # demand: a fraction in [0.80, 0.95] of the capacity for the mix).\n{}",
+             # demand: a fraction in [0.80, 0.95] of the capacity for the mix, robot travel included).\n{}",
             args.seed,
             random::to_yaml(&file)?
         );
