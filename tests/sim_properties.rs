@@ -176,12 +176,15 @@ fn check_mask(sim: &mut Sim, r: usize, mask: &[bool]) -> Result<(), String> {
 }
 
 /// Run one episode under `policy`, checking everything at every step.
-/// With `masks`, also checks the mask against `act` at every decision.
+/// With `masks`, also checks the mask against `act` at every decision;
+/// with `down`, that a machine down for a whole interval between epochs
+/// keeps its part as it was.
 fn checked_episode(
     line: &Arc<Line>,
     policy: &mut dyn Policy,
     seed: u64,
     masks: bool,
+    down: bool,
 ) -> Result<fmsched::EpisodeMetrics, String> {
     let mut sim = Sim::new(line.clone(), seed);
     policy.reset(seed);
@@ -239,7 +242,7 @@ fn checked_episode(
             let grew = sim.time_in_status(j)[MachineStatus::Down as usize] - d0;
             if dt > 0.0 && (grew - dt).abs() <= 1e-9 * (1.0 + dt) {
                 let (a, b) = (before.machines[j], sim.plant_state().machines[j]);
-                if a.product != b.product || a.finished != b.finished {
+                if down && (a.product != b.product || a.finished != b.finished) {
                     return Err(format!(
                         "machine {j} down from {} to {} but changed: {a:?} -> {b:?}",
                         before.time_s, step.time_s
@@ -400,7 +403,7 @@ proptest! {
     fn random_lines_random_and_fcfs(def in arb_line_def(), seed in any::<u64>()) {
         let line = def.build();
         for kind in [RuleKind::Random, RuleKind::FcfsBacklog] {
-            let r = checked_episode(&line, &mut Rule::new(kind), seed, true);
+            let r = checked_episode(&line, &mut Rule::new(kind), seed, true, false);
             prop_assert!(r.is_ok(), "{kind:?}: {}\n{}", r.unwrap_err(), def.to_yaml());
         }
     }
@@ -410,7 +413,18 @@ proptest! {
     fn random_lines_every_rule(def in arb_line_def(), seed in any::<u64>()) {
         let line = def.build();
         for kind in RuleKind::ALL {
-            let r = checked_episode(&line, &mut Rule::new(kind), seed, false);
+            let r = checked_episode(&line, &mut Rule::new(kind), seed, false, false);
+            prop_assert!(r.is_ok(), "{kind:?}: {}\n{}", r.unwrap_err(), def.to_yaml());
+        }
+    }
+
+    /// No work on a down machine, seen from outside (see `checked_episode`),
+    /// under every rule.
+    #[test]
+    fn random_lines_no_work_on_a_down_machine(def in arb_line_def(), seed in any::<u64>()) {
+        let line = def.build();
+        for kind in RuleKind::ALL {
+            let r = checked_episode(&line, &mut Rule::new(kind), seed, false, true);
             prop_assert!(r.is_ok(), "{kind:?}: {}\n{}", r.unwrap_err(), def.to_yaml());
         }
     }
@@ -464,13 +478,13 @@ fn case_study_every_rule() {
     let line = case_study();
     for kind in RuleKind::ALL {
         for seed in 0..3 {
-            if let Err(e) = checked_episode(&line, &mut Rule::new(kind), seed, false) {
+            if let Err(e) = checked_episode(&line, &mut Rule::new(kind), seed, false, false) {
                 panic!("{kind:?} seed {seed}: {e}");
             }
         }
     }
     // And with the mask check, one seed of random.
-    checked_episode(&line, &mut Rule::new(RuleKind::Random), 9, true).unwrap();
+    checked_episode(&line, &mut Rule::new(RuleKind::Random), 9, true, false).unwrap();
 }
 
 /// The training rule: an infeasible action becomes a wait, and the state
