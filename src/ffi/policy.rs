@@ -1,12 +1,10 @@
 //! `FmsPolicy`: a trained actor, answering decisions from many threads.
 
-use super::plant::check_state;
 use super::{
     exact_len, ffi_boundary, out_ptr, req, robot_index, slice, utf8, FfiError, FmsAssignment,
     FmsLine, FmsPlantState, FmsSim, FmsStatus,
 };
-use crate::env::{action_mask, infeasibility, Action, ObsLayout, PlantState};
-use crate::line::Line;
+use crate::env::{infeasibility, Action, ObsLayout};
 use crate::policy::neural::{ActorKind, NeuralPolicy};
 use std::cell::RefCell;
 use std::path::Path;
@@ -49,33 +47,6 @@ pub struct FmsPolicyInfo {
 thread_local! {
     /// Scratch for `fms_policy_decide`'s mask (grown on first use per thread).
     static MASK: RefCell<Vec<bool>> = const { RefCell::new(Vec::new()) };
-    /// Scratch for the decisions on a plant state: the policy input and mask.
-    static SCRATCH: RefCell<(Vec<f32>, Vec<bool>)> = const { RefCell::new((Vec::new(), Vec::new())) };
-}
-
-/// The policy's answer for `robot` in a plant state, as
-/// [`NeuralPolicy::decide_plant`] computes it (input built from the state,
-/// mask derived from it, masked argmax), with the state checked by
-/// [`check_state`], which allocates nothing on success; after the first call
-/// on a thread no heap allocation at all.
-fn decide_plant(
-    p: &NeuralPolicy,
-    line: &Line,
-    state: &PlantState<'_>,
-    robot: usize,
-) -> crate::error::Result<usize> {
-    check_state(line, state)?;
-    p.check_line(line)?;
-    let (n_in, n_a) = (p.input_len(), line.n_actions());
-    SCRATCH.with(|cell| {
-        let mut guard = cell.borrow_mut();
-        let (input, mask) = &mut *guard;
-        input.resize(n_in, 0.0);
-        mask.resize(n_a, false);
-        p.build_input(line, state, robot, input);
-        action_mask(line, state, robot, mask);
-        p.decide_input(robot, input, mask)
-    })
 }
 
 fn boxed(policy: NeuralPolicy, out: *mut *mut FmsPolicy) {
@@ -232,7 +203,7 @@ pub unsafe extern "C" fn fms_policy_decide_sim(
         let line = sim.line();
         let r = robot_index(robot, line.n_robots())?;
         let a = if sim.awaits(r) {
-            decide_plant(p, line, &sim.plant_state(), r)?
+            p.decide_plant(line, &sim.plant_state(), r)?
         } else {
             p.check_line(line)?;
             line.n_actions() - 1
@@ -266,7 +237,7 @@ pub unsafe extern "C" fn fms_policy_decide_state(
         let out = out_ptr(out, "out")?;
         let r = robot_index(robot, line.n_robots())?;
         let ps = state.borrow(line)?;
-        let a = decide_plant(p, line, &ps, r)?;
+        let a = p.decide_plant(line, &ps, r)?;
         // Belt and braces: the mask already excludes infeasible tasks.
         let feasible =
             Action::decode(line, a).is_some_and(|act| infeasibility(line, &ps, r, act).is_none());
