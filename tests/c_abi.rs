@@ -781,3 +781,77 @@ fn fms_train_reports_progress_and_cancels_with_valid_files() {
         fms_line_free(line);
     }
 }
+
+#[test]
+fn cpp_train_wrapper_cancels_and_rethrows() {
+    let yaml = std::fs::read_to_string(case_study())
+        .unwrap()
+        .replace("horizon_h: 8", "horizon_h: 0.5")
+        + "training: {hidden: [16], demand_hidden: 8, batch: 16, warmup: 32, replay: 1000}\n";
+    let line_file = work_dir().join("short-line.yaml");
+    std::fs::write(&line_file, yaml).unwrap();
+    let src = work_dir().join("train.cpp");
+    std::fs::write(
+        &src,
+        r#"#include "fmsched.hpp"
+#include <cstdio>
+#include <stdexcept>
+#include <string>
+int main(int argc, char **argv) {
+    if (argc < 3) return 2;
+    auto line = fmsched::Line::from_file(argv[1]);
+    FmsTrainOptions o = fmsched::train_options();
+    o.episodes = 3;
+    int calls = 0;
+    FmsStatus got = FMS_OK;
+    try {
+        fmsched::train(line, o, std::string(argv[2]) + "/a",
+                       [&](std::uint64_t, std::uint64_t, double, double) { return ++calls < 1; });
+    } catch (const fmsched::Error &e) {
+        got = e.status();
+    }
+    bool rethrown = false;
+    try {
+        fmsched::train(line, o, std::string(argv[2]) + "/b",
+                       [](std::uint64_t, std::uint64_t, double, double) -> bool {
+                           throw std::runtime_error("from the callback");
+                       });
+    } catch (const std::runtime_error &e) {
+        rethrown = std::string(e.what()) == "from the callback";
+    }
+    std::printf("%d %d %d %d\n", fms_has_training(), static_cast<int>(got), calls, rethrown);
+    return 0;
+}
+"#,
+    )
+    .unwrap();
+    let exe = work_dir().join("train_cpp");
+    let lib = lib_dir();
+    run_ok(
+        Command::new(cxx())
+            .args(CXX_FLAGS)
+            .arg(format!("-I{}", root().join("include").display()))
+            .arg(format!("-I{}", root().join("bindings/cpp").display()))
+            .arg(&src)
+            .arg(format!("-L{}", lib.display()))
+            .arg("-lfmsched")
+            .arg(format!("-Wl,-rpath,{}", lib.display()))
+            .arg("-o")
+            .arg(&exe),
+    );
+    let out = run_ok(
+        Command::new(&exe)
+            .arg(&line_file)
+            .arg(work_dir().join("train-cpp")),
+    );
+    let v: Vec<i32> = out.split_whitespace().map(|x| x.parse().unwrap()).collect();
+    if v[0] == 1 {
+        assert_eq!(v[1..], [FMS_CANCELLED, 1, 1], "{out}");
+    } else {
+        // Without training the callback never runs: UNSUPPORTED, no rethrow.
+        assert_eq!(v[1..], [FMS_UNSUPPORTED, 0, 0], "{out}");
+    }
+}
+
+const FMS_CANCELLED: i32 = fmsched::ffi::FmsStatus::FMS_CANCELLED as i32;
+const FMS_UNSUPPORTED: i32 = fmsched::ffi::FmsStatus::FMS_UNSUPPORTED as i32;
