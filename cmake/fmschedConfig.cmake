@@ -61,9 +61,12 @@ if(fmsched_FOUND AND NOT TARGET fmsched::fmsched)
       INTERFACE_LINK_OPTIONS "LINKER:--gc-sections")
   endif()
 
+  # fmsched.hpp: bindings/cpp in a checkout, beside fmsched.h when installed.
+  find_path(FMSCHED_CPP_INCLUDE_DIR fmsched.hpp
+    PATHS "${FMSCHED_ROOT}/bindings/cpp" "${FMSCHED_INCLUDE_DIR}" NO_DEFAULT_PATH)
   add_library(fmsched::cpp INTERFACE IMPORTED)
   set_target_properties(fmsched::cpp PROPERTIES
-    INTERFACE_INCLUDE_DIRECTORIES "${FMSCHED_ROOT}/bindings/cpp"
+    INTERFACE_INCLUDE_DIRECTORIES "${FMSCHED_CPP_INCLUDE_DIR}"
     INTERFACE_LINK_LIBRARIES fmsched::fmsched
     INTERFACE_COMPILE_FEATURES cxx_std_17)
 endif()
