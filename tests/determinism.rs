@@ -261,3 +261,49 @@ fn first_epoch_of_the_case_study() {
     }
     assert_eq!(sim.machine_status(0), MachineStatus::Waiting);
 }
+
+/// Queries do not change the episode, and `act_or_wait` with feasible
+/// actions is `act`: an episode driven with observations, global states,
+/// masks and metrics asked at every decision, through `act_or_wait`, is
+/// bit-identical to one driven plainly through `act`.
+#[test]
+fn queries_and_act_or_wait_do_not_change_the_episode() {
+    use fmsched::env::{demand_len, state_len};
+    use fmsched::ObsLayout;
+    for line in lines() {
+        for seed in [3u64, 4] {
+            let plain = episode(&line, &mut Rule::new(RuleKind::FcfsBacklog), seed);
+            let mut sim = Sim::new(line.clone(), seed);
+            let mut rule = Rule::new(RuleKind::FcfsBacklog);
+            rule.reset(seed);
+            let mut mask = vec![false; line.n_actions()];
+            let mut obs = vec![0f32; ObsLayout::Extended.len(&line)];
+            let mut paper = vec![0f32; ObsLayout::Paper.len(&line)];
+            let mut state = vec![0f32; state_len(&line)];
+            let mut dem = vec![0f32; demand_len(&line)];
+            while !sim.done() {
+                for k in 0..sim.pending().len() {
+                    let r = sim.pending()[k] as usize;
+                    for q in 0..line.n_robots() {
+                        sim.observe(q, ObsLayout::Extended, &mut obs);
+                        sim.observe(q, ObsLayout::Paper, &mut paper);
+                        sim.action_mask(q, &mut mask);
+                    }
+                    sim.global_state(&mut state);
+                    sim.demand_input(&mut dem);
+                    let _ = sim.metrics();
+                    sim.action_mask(r, &mut mask);
+                    let a = rule.decide(&sim, r, &mask);
+                    assert_eq!(sim.act_or_wait(r, a), a);
+                }
+                sim.advance();
+            }
+            assert_eq!(
+                json(&sim.metrics()),
+                json(&plain),
+                "{} seed {seed}",
+                line.name
+            );
+        }
+    }
+}
