@@ -27,6 +27,14 @@ pub(crate) fn policy_file(path: &Path) -> PathBuf {
 pub(crate) fn transfer(learner: &mut dyn Learner, path: &Path) -> Result<Vec<String>> {
     let file = policy_file(path);
     let fname = file.display().to_string();
+    if !file.is_file() {
+        return Err(Error::InvalidArgument {
+            name: "init".into(),
+            message: format!(
+                "{fname} does not exist: give a training output directory or a policy file"
+            ),
+        });
+    }
     let bad = |m: String| Error::Policy {
         file: fname.clone(),
         message: m,
