@@ -49,6 +49,9 @@ enum Op {
     Idle,
     /// A robot is on its way to serve it.
     AwaitRobot,
+    /// The robot has arrived but the machine is down: service starts at
+    /// the repair (nothing is unloaded or loaded on a down machine).
+    AwaitRepair,
     Unloading,
     Loading,
     Processing,
@@ -652,7 +655,7 @@ impl Sim {
                 MachineStatus::Down
             } else if self.op[j].timed() {
                 MachineStatus::Busy
-            } else if self.op[j] == Op::AwaitRobot {
+            } else if matches!(self.op[j], Op::AwaitRobot | Op::AwaitRepair) {
                 MachineStatus::Waiting
             } else if ms.finished == 1 {
                 if ps.can_unload(line, j) {
@@ -728,21 +731,25 @@ impl Sim {
     }
 
     fn toggle(&mut self, j: usize) {
-        let mc = &self.line.machines[j];
+        let (mtbf, mttr) = {
+            let mc = &self.line.machines[j];
+            (mc.mtbf_s.unwrap_or(INF), mc.mttr_s)
+        };
         if self.ms[j].up == 1 {
             self.ms[j].up = 0;
             if self.op[j].timed() {
                 self.op_left[j] = self.op_end[j] - self.t;
                 self.op_end[j] = INF;
             }
-            self.toggle_at[j] = self.t + self.fail_rng[j].exponential(mc.mttr_s);
+            self.toggle_at[j] = self.t + self.fail_rng[j].exponential(mttr);
         } else {
             self.ms[j].up = 1;
+            self.toggle_at[j] = self.t + self.fail_rng[j].exponential(mtbf);
             if self.op[j].timed() {
                 self.op_end[j] = self.t + self.op_left[j];
+            } else if self.op[j] == Op::AwaitRepair {
+                self.begin_service(j);
             }
-            let mtbf = mc.mtbf_s.unwrap_or(INF);
-            self.toggle_at[j] = self.t + self.fail_rng[j].exponential(mtbf);
         }
     }
 
@@ -758,7 +765,9 @@ impl Sim {
 
     /// The robot is at machine `j`: unload if needed, else load.
     fn begin_service(&mut self, j: usize) {
-        if self.ms[j].finished == 1 {
+        if self.ms[j].up == 0 {
+            self.op[j] = Op::AwaitRepair;
+        } else if self.ms[j].finished == 1 {
             let d = self.line.machines[j].unload_s;
             self.start_op(j, Op::Unloading, d);
         } else {
@@ -821,7 +830,7 @@ impl Sim {
                 self.finish_task(j);
                 self.start_op(j, Op::Processing, d);
             }
-            Op::Idle | Op::AwaitRobot => {}
+            Op::Idle | Op::AwaitRobot | Op::AwaitRepair => {}
         }
     }
 
@@ -894,7 +903,7 @@ impl Sim {
             // A part claimed from the source but not yet loaded is in neither.
             let from_source_pending = (self.ms[0].assigned == 1
                 && self.task_load[0] == l as i32
-                && matches!(self.op[0], Op::AwaitRobot | Op::Unloading))
+                && matches!(self.op[0], Op::AwaitRobot | Op::AwaitRepair | Op::Unloading))
                 as usize;
             let lhs = self.released[l];
             let rhs =
