@@ -121,6 +121,8 @@ pub struct Sim {
     buf_parts: Vec<u32>,
     buf_phys: Vec<u32>,
     buf_free: Vec<u32>,
+    /// Unclaimed parts per buffer, all types.
+    buf_parts_total: Vec<u32>,
     // Robots.
     robot_machine: Vec<u32>,
     robot_busy: Vec<u8>,
@@ -182,6 +184,7 @@ impl Sim {
             buf_parts: vec![0; nb * n_l],
             buf_phys: vec![0; nb * n_l],
             buf_free: vec![0; nb],
+            buf_parts_total: vec![0; nb],
             robot_machine: vec![0; n],
             robot_busy: vec![0; n],
             robot_task: vec![0; n],
@@ -252,6 +255,7 @@ impl Sim {
                 sum += x;
             }
             self.buf_free[b] = line.buffers[b].capacity - sum;
+            self.buf_parts_total[b] = sum;
         }
         for r in 0..line.n_robots() {
             self.robot_machine[r] = line.robot_start[r] as u32;
@@ -513,6 +517,7 @@ impl Sim {
                 self.released[l] += 1.0;
             } else {
                 self.buf_parts[(j - 1) * n_l + l] -= 1;
+                self.buf_parts_total[j - 1] -= 1;
             }
         }
         self.robot_busy[robot] = 1;
@@ -638,32 +643,28 @@ impl Sim {
     /// feasible, after a change.
     fn refresh(&mut self) {
         let line = &*self.line;
-        let ps = PlantState {
-            time_s: self.t,
-            machines: &self.ms,
-            buffer_parts: &self.buf_parts,
-            buffer_free: &self.buf_free,
-            robot_machine: &self.robot_machine,
-            robot_busy: &self.robot_busy,
-            demand: &self.demand,
-            produced: &self.produced,
-        };
         let mut any_task = false;
-        for j in 0..line.n_machines() {
-            let ms = &self.ms[j];
+        for j in 0..self.ms.len() {
+            let ms = self.ms[j];
+            let op = self.op[j];
             let status = if ms.up == 0 {
                 MachineStatus::Down
-            } else if self.op[j].timed() {
+            } else if op.timed() {
                 MachineStatus::Busy
-            } else if matches!(self.op[j], Op::AwaitRobot | Op::AwaitRepair) {
+            } else if op != Op::Idle {
+                // A robot is on its way (or waits for a repair).
                 MachineStatus::Waiting
             } else if ms.finished == 1 {
-                if ps.can_unload(line, j) {
+                let unload = match line.dest(ms.product as usize, j) {
+                    Dest::Sink => true,
+                    Dest::Buffer(b) => self.buf_free[b] > 0,
+                };
+                if unload {
                     MachineStatus::Waiting
                 } else {
                     MachineStatus::Blocked
                 }
-            } else if ps.starved(line, j) {
+            } else if ms.product < 0 && j > 0 && self.buf_parts_total[j - 1] == 0 {
                 MachineStatus::Starved
             } else {
                 MachineStatus::Waiting
@@ -812,6 +813,7 @@ impl Sim {
                         let n_l = self.line.n_products();
                         self.buf_phys[b * n_l + l] += 1;
                         self.buf_parts[b * n_l + l] += 1;
+                        self.buf_parts_total[b] += 1;
                     }
                     Dest::Sink => self.produced[l] += 1.0,
                 }
@@ -857,6 +859,13 @@ impl Sim {
                 return Err(format!(
                     "buffer {b}: {phys} parts + {incoming} incoming + {} free != capacity {}",
                     self.buf_free[b], line.buffers[b].capacity
+                ));
+            }
+            let total: u32 = self.buf_parts[b * n_l..(b + 1) * n_l].iter().sum();
+            if total != self.buf_parts_total[b] {
+                return Err(format!(
+                    "buffer {b}: unclaimed total {} != sum {total}",
+                    self.buf_parts_total[b]
                 ));
             }
             for l in 0..n_l {
