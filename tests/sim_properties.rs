@@ -234,15 +234,16 @@ fn checked_episode(
         let step = sim.advance();
         reward += step.reward;
         // No work on a down machine, seen from outside: a machine that was
-        // down for the whole interval (its down time grew by all of it)
-        // neither finished, emptied nor received a part, and if it is the
-        // last machine nothing was produced.
+        // down for the whole interval (its down time grew by all of it) and
+        // is still down neither finished, emptied nor received a part, and
+        // if it is the last machine nothing was produced.
         let dt = step.time_s - before.time_s;
         for (j, &d0) in down_before.iter().enumerate() {
             let grew = sim.time_in_status(j)[MachineStatus::Down as usize] - d0;
             if dt > 0.0 && (grew - dt).abs() <= 1e-9 * (1.0 + dt) {
                 let (a, b) = (before.machines[j], sim.plant_state().machines[j]);
-                if down && (a.product != b.product || a.finished != b.finished) {
+                // (A repair at the very end may start a service at that instant.)
+                if down && b.up == 0 && (a.product != b.product || a.finished != b.finished) {
                     return Err(format!(
                         "machine {j} down from {} to {} but changed: {a:?} -> {b:?}",
                         before.time_s, step.time_s
