@@ -9,6 +9,7 @@
 //! task no robot before it took in this epoch.
 
 use super::Policy;
+use crate::line::Dest;
 use crate::props;
 use crate::sim::rng::{Stream, POLICY_STREAM};
 use crate::sim::Sim;
@@ -24,8 +25,9 @@ pub enum RuleKind {
     Nearest,
     /// The bottleneck first, then the smallest opportunity window, then ready order.
     OwPriority,
-    /// The machine whose outgoing buffer has the least free space first
-    /// (clears the way before the line blocks), then ready order.
+    /// The machine whose finished part's destination buffer has the least
+    /// free space first (clears the way before the line blocks), then ready
+    /// order.
     MinOutgoingSpace,
 }
 
@@ -141,10 +143,14 @@ impl Policy for Rule {
                 RuleKind::Nearest => ((pos - j as f64).abs(), ready, 0.0),
                 RuleKind::OwPriority => ((j != line.bottleneck) as u8 as f64, self.ow[j], ready),
                 RuleKind::MinOutgoingSpace => {
-                    let space = if j + 1 < line.n_machines() {
-                        ps.buffer_free[j] as f64
-                    } else {
-                        f64::INFINITY
+                    // The buffer the finished part on `j` goes to (its route
+                    // may skip machines); an empty machine, or one whose part
+                    // leaves the line, has no outgoing queue to protect.
+                    let ms = &ps.machines[j];
+                    let space = match (ms.finished == 1).then(|| line.dest(ms.product as usize, j))
+                    {
+                        Some(Dest::Buffer(b)) => ps.buffer_free[b] as f64,
+                        _ => f64::INFINITY,
                     };
                     (space, ready, 0.0)
                 }
