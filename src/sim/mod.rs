@@ -140,6 +140,13 @@ pub struct Sim {
     status: Vec<MachineStatus>,
     status_since: Vec<f64>,
     any_task: bool,
+    /// Machines whose status may have changed since the last refresh.
+    dirty: u64,
+    /// Machines with a feasible task (as of the last refresh).
+    task_bits: u64,
+    /// Per buffer: the machines whose finished part may go into it (a
+    /// change of its free slots can block or unblock them).
+    feeders: Vec<u64>,
     time_in: Vec<[f64; 5]>,
     robot_busy_s: Vec<f64>,
     robot_travel_s: Vec<f64>,
@@ -199,6 +206,18 @@ impl Sim {
             status: vec![MachineStatus::Starved; m],
             status_since: vec![0.0; m],
             any_task: false,
+            dirty: 0,
+            task_bits: 0,
+            feeders: (0..nb)
+                .map(|b| {
+                    (0..m)
+                        .filter(|&j| {
+                            (0..n_l)
+                                .any(|l| line.routed(l, j) && line.dest(l, j) == Dest::Buffer(b))
+                        })
+                        .fold(0u64, |acc, j| acc | 1 << j)
+                })
+                .collect(),
             time_in: vec![[0.0; 5]; m],
             robot_busy_s: vec![0.0; n],
             robot_travel_s: vec![0.0; n],
@@ -292,6 +311,7 @@ impl Sim {
         self.decisions = 0;
         self.events = 0;
         self.pending.clear();
+        self.dirty = u64::MAX;
         self.refresh();
         self.run_events(false);
         self.open_epoch();
@@ -507,9 +527,11 @@ impl Sim {
         self.ms[j].assigned = 1;
         self.task_robot[j] = robot as u32;
         self.task_load[j] = load.map_or(-1, |l| l as i32);
+        self.dirty |= 1 << j;
         if self.ms[j].finished == 1 {
             if let Dest::Buffer(b) = line.dest(self.ms[j].product as usize, j) {
                 self.buf_free[b] -= 1;
+                self.dirty |= self.feeders[b];
             }
         }
         if let Some(l) = load {
@@ -642,53 +664,73 @@ impl Sim {
     /// Recompute each machine's status, ready time and whether any task is
     /// feasible, after a change.
     fn refresh(&mut self) {
-        let line = &*self.line;
-        let mut any_task = false;
-        for j in 0..self.ms.len() {
-            let ms = self.ms[j];
-            let op = self.op[j];
-            let status = if ms.up == 0 {
-                MachineStatus::Down
-            } else if op.timed() {
-                MachineStatus::Busy
-            } else if op != Op::Idle {
-                // A robot is on its way (or waits for a repair).
-                MachineStatus::Waiting
-            } else if ms.finished == 1 {
-                let unload = match line.dest(ms.product as usize, j) {
-                    Dest::Sink => true,
-                    Dest::Buffer(b) => self.buf_free[b] > 0,
-                };
-                if unload {
-                    MachineStatus::Waiting
-                } else {
-                    MachineStatus::Blocked
-                }
-            } else if ms.product < 0 && j > 0 && self.buf_parts_total[j - 1] == 0 {
-                MachineStatus::Starved
-            } else {
-                MachineStatus::Waiting
-            };
-            // Ready: up, unassigned, empty or finished.
-            let ready = ms.up == 1 && ms.assigned == 0 && (ms.product < 0 || ms.finished == 1);
+        let mut dirty = std::mem::take(&mut self.dirty) & self.all_machines();
+        while dirty != 0 {
+            let j = dirty.trailing_zeros() as usize;
+            dirty &= dirty - 1;
+            let (status, ready) = self.compute_status(j);
             if ready && !self.was_ready[j] {
                 self.ready_since[j] = self.t;
             }
             self.was_ready[j] = ready;
             // A ready machine has a task unless it is blocked or starved.
-            any_task |= ready && status == MachineStatus::Waiting;
+            if ready && status == MachineStatus::Waiting {
+                self.task_bits |= 1 << j;
+            } else {
+                self.task_bits &= !(1 << j);
+            }
             let old = self.status[j];
             if status != old {
                 let dt = self.t - self.status_since[j];
                 self.time_in[j][old as usize] += dt;
-                if j == line.bottleneck && old != MachineStatus::Busy {
+                if j == self.line.bottleneck && old != MachineStatus::Busy {
                     self.d_sc += dt;
                 }
                 self.status_since[j] = self.t;
                 self.status[j] = status;
             }
         }
-        self.any_task = any_task;
+        self.any_task = self.task_bits != 0;
+    }
+
+    fn all_machines(&self) -> u64 {
+        if self.ms.len() >= 64 {
+            u64::MAX
+        } else {
+            (1u64 << self.ms.len()) - 1
+        }
+    }
+
+    /// Machine `j`'s status and whether it is ready, from the state alone.
+    #[inline]
+    fn compute_status(&self, j: usize) -> (MachineStatus, bool) {
+        let ms = self.ms[j];
+        let op = self.op[j];
+        let status = if ms.up == 0 {
+            MachineStatus::Down
+        } else if op.timed() {
+            MachineStatus::Busy
+        } else if op != Op::Idle {
+            // A robot is on its way (or waits for a repair).
+            MachineStatus::Waiting
+        } else if ms.finished == 1 {
+            let unload = match self.line.dest(ms.product as usize, j) {
+                Dest::Sink => true,
+                Dest::Buffer(b) => self.buf_free[b] > 0,
+            };
+            if unload {
+                MachineStatus::Waiting
+            } else {
+                MachineStatus::Blocked
+            }
+        } else if ms.product < 0 && j > 0 && self.buf_parts_total[j - 1] == 0 {
+            MachineStatus::Starved
+        } else {
+            MachineStatus::Waiting
+        };
+        // Ready: up, unassigned, empty or finished.
+        let ready = ms.up == 1 && ms.assigned == 0 && (ms.product < 0 || ms.finished == 1);
+        (status, ready)
     }
 
     fn handle(&mut self, e: Event) {
@@ -732,6 +774,7 @@ impl Sim {
     }
 
     fn toggle(&mut self, j: usize) {
+        self.dirty |= 1 << j;
         let (mtbf, mttr) = {
             let mc = &self.line.machines[j];
             (mc.mtbf_s.unwrap_or(INF), mc.mttr_s)
@@ -766,6 +809,7 @@ impl Sim {
 
     /// The robot is at machine `j`: unload if needed, else load.
     fn begin_service(&mut self, j: usize) {
+        self.dirty |= 1 << j;
         if self.ms[j].up == 0 {
             self.op[j] = Op::AwaitRepair;
         } else if self.ms[j].finished == 1 {
@@ -784,6 +828,7 @@ impl Sim {
             self.buf_phys[(j - 1) * n_l + l as usize] -= 1;
             // The part leaves the buffer: its slot frees up.
             self.buf_free[j - 1] += 1;
+            self.dirty |= self.feeders[j - 1];
         }
         self.ms[j].product = l;
         self.ms[j].finished = 0;
@@ -801,6 +846,7 @@ impl Sim {
 
     fn op_end_at(&mut self, j: usize) {
         self.op_end[j] = INF;
+        self.dirty |= 1 << j;
         match self.op[j] {
             Op::Processing => {
                 self.ms[j].finished = 1;
@@ -814,6 +860,8 @@ impl Sim {
                         self.buf_phys[b * n_l + l] += 1;
                         self.buf_parts[b * n_l + l] += 1;
                         self.buf_parts_total[b] += 1;
+                        // Machine b + 1 may no longer be starved.
+                        self.dirty |= 1 << (b + 1);
                     }
                     Dest::Sink => self.produced[l] += 1.0,
                 }
@@ -840,6 +888,21 @@ impl Sim {
     /// Used by the property tests; cheap enough to call after every step.
     pub fn check_invariants(&self) -> std::result::Result<(), String> {
         let line = &self.line;
+        if self.dirty == 0 {
+            for j in 0..line.n_machines() {
+                let (status, ready) = self.compute_status(j);
+                if status != self.status[j] || ready != self.was_ready[j] {
+                    return Err(format!(
+                        "machine {j}: status {:?} (ready {}) is stale, the state says {status:?} (ready {ready})",
+                        self.status[j], self.was_ready[j]
+                    ));
+                }
+                let task = ready && status == MachineStatus::Waiting;
+                if task != (self.task_bits >> j & 1 == 1) {
+                    return Err(format!("machine {j}: task flag stale"));
+                }
+            }
+        }
         let (m, n_l) = (line.n_machines(), line.n_products());
         for b in 0..line.n_buffers() {
             let phys: u32 = self.buf_phys[b * n_l..(b + 1) * n_l].iter().sum();
