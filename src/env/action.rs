@@ -85,24 +85,30 @@ pub fn infeasibility(
 /// feasible. Wait is always feasible. No allocation.
 pub fn action_mask(line: &Line, state: &PlantState<'_>, robot: usize, out: &mut [bool]) {
     let lp1 = line.n_products() + 1;
-    let n_l = line.n_products();
     out.fill(false);
     out[line.n_actions() - 1] = true;
     if state.robot_busy[robot] == 1 {
         return;
     }
     for j in 0..line.n_machines() {
-        if !state.ready(j) {
-            continue;
-        }
-        let finished = state.machines[j].finished == 1;
-        if finished && !state.can_unload(line, j) {
-            continue;
-        }
-        let row = &mut out[j * lp1..(j + 1) * lp1];
-        for (l, slot) in row.iter_mut().enumerate().take(n_l) {
-            *slot = state.can_load(line, j, l);
-        }
-        row[n_l] = finished;
+        machine_mask_row(line, state, j, &mut out[j * lp1..(j + 1) * lp1]);
     }
+}
+
+/// Write the mask row of machine `j` (`L + 1` entries: load each type, then
+/// unload only) for an idle robot into `row`, which must be all false.
+#[inline]
+pub fn machine_mask_row(line: &Line, state: &PlantState<'_>, j: usize, row: &mut [bool]) {
+    if !state.ready(j) {
+        return;
+    }
+    let n_l = line.n_products();
+    let finished = state.machines[j].finished == 1;
+    if finished && !state.can_unload(line, j) {
+        return;
+    }
+    for (l, slot) in row.iter_mut().enumerate().take(n_l) {
+        *slot = state.can_load(line, j, l);
+    }
+    row[n_l] = finished;
 }

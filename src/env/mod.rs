@@ -6,7 +6,7 @@ mod action;
 mod obs;
 mod plant;
 
-pub use action::{action_mask, infeasibility, Action};
+pub use action::{action_mask, infeasibility, machine_mask_row, Action};
 pub use obs::{
     demand_input, demand_len, global_state, observe, reward, scaled_backlog, state_len, ObsLayout,
 };

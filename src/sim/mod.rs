@@ -439,10 +439,22 @@ impl Sim {
     /// Write `robot`'s action mask into `out` (length `A`). A robot that is
     /// not pending, or has acted in this epoch, may only wait.
     pub fn action_mask(&self, robot: usize, out: &mut [bool]) {
-        env::action_mask(&self.line, &self.plant_state(), robot, out);
+        let line = &*self.line;
+        out.fill(false);
+        out[line.n_actions() - 1] = true;
         if !self.awaits(robot) {
-            out.fill(false);
-            out[self.line.n_actions() - 1] = true;
+            return;
+        }
+        // Only machines with a feasible task have a non-empty row (the
+        // statuses are fresh: every act and epoch ends with a refresh).
+        debug_assert_eq!(self.dirty, 0);
+        let ps = self.plant_state();
+        let lp1 = line.n_products() + 1;
+        let mut bits = self.task_bits;
+        while bits != 0 {
+            let j = bits.trailing_zeros() as usize;
+            bits &= bits - 1;
+            env::machine_mask_row(line, &ps, j, &mut out[j * lp1..(j + 1) * lp1]);
         }
     }
 
