@@ -17,7 +17,7 @@ cargo build --release --locked
 "$bin" check "$line"
 resume=()
 [ -f "$out/checkpoint.safetensors" ] && resume=(--resume)
-"$bin" train "$line" --algo modified-maddpg --seed 1 --out "$out" "${resume[@]}"
+"$bin" train "$line" --algo modified-maddpg --episodes 150 --seed 0 --out "$out" "${resume[@]}"
 rules=random,fcfs-backlog,nearest,ow-priority,min-outgoing-space
 "$bin" compare "$line" --policies "$out/policy.safetensors,$rules" --episodes 200 --seed 1000000
 echo "policy: $out/policy.safetensors  (training curve: $out/curve.csv, $out/curve.png)"
