@@ -139,7 +139,6 @@ pub struct Sim {
     // Statistics.
     status: Vec<MachineStatus>,
     status_since: Vec<f64>,
-    any_task: bool,
     /// Machines whose status may have changed since the last refresh.
     dirty: u64,
     /// Machines with a feasible task (as of the last refresh).
@@ -205,7 +204,6 @@ impl Sim {
             next_det: vec![INF; n_l],
             status: vec![MachineStatus::Starved; m],
             status_since: vec![0.0; m],
-            any_task: false,
             dirty: 0,
             task_bits: 0,
             feeders: (0..nb)
@@ -636,7 +634,7 @@ impl Sim {
     }
 
     fn epoch_ready(&self) -> bool {
-        self.any_task && self.robot_busy.contains(&0)
+        self.task_bits != 0 && self.robot_busy.contains(&0)
     }
 
     /// The next event. Simultaneous events happen in this order: operation
@@ -702,7 +700,6 @@ impl Sim {
                 self.status[j] = status;
             }
         }
-        self.any_task = self.task_bits != 0;
     }
 
     fn all_machines(&self) -> u64 {
