@@ -81,7 +81,12 @@ fn policy_bytes(out: &Path) -> Vec<u8> {
 fn a_short_run_beats_random_on_paired_seeds() {
     let line = tiny(1, 2, "");
     let out = dir("beats");
-    run(&line, &opts(Algo::ModifiedMaddpg, 25, 1), &out);
+    // Reinforcement learning alone: no demonstrations to imitate, no
+    // selection on validation shifts.
+    let mut o = opts(Algo::ModifiedMaddpg, 25, 1);
+    o.hyper.demo = "none".into();
+    o.hyper.select_every = 0;
+    run(&line, &o, &out);
     let p = NeuralPolicy::load(&out.join("policy.safetensors")).unwrap();
     let n = 40;
     let seed = 7_000;
@@ -180,6 +185,15 @@ fn bad_training_keys_are_refused_by_name() {
         ("training: {gamma: 1.5}\n", "training.gamma"),
         ("training: {hidden: [64, 0]}\n", "training.hidden"),
         ("training: {no_idle: 3}\n", "training.no_idle"),
+        ("training: {demo: fifo}\n", "training.demo"),
+        ("training: {demo: random}\n", "training.demo"),
+        ("training: {demo_frac: 1.5}\n", "training.demo_frac"),
+        (
+            "training: {select_episodes: 0}\n",
+            "training.select_episodes",
+        ),
+        ("training: {select_seed: -1}\n", "training.select_seed"),
+        ("training: {wait_hold: -2}\n", "training.wait_hold"),
     ] {
         let line = tiny(1, 2, yaml);
         let e = HyperParams::from_line(&line).unwrap_err().to_string();

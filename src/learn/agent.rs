@@ -155,3 +155,71 @@ pub(crate) fn wait_hinge(
         .mul(&t2(&excl, n, 1)?)?;
     Ok(Some(h.mean_all()?))
 }
+
+/// Whether the imitation term is on: a demonstrator and a positive weight.
+pub(crate) fn imitating(h: &super::hyper::HyperParams) -> bool {
+    h.bc_weight > 0.0 && h.demo_rule().is_some()
+}
+
+/// The actor's Q term, `-mean(Q)`; while imitating divided by `mean |Q|`
+/// (detached), as TD3+BC does, so that the imitation weight means the same
+/// whatever the scale of the returns.
+pub(crate) fn q_term(qa: &Tensor, normalise: bool) -> CResult<Tensor> {
+    let q = qa.mean_all()?.neg()?;
+    if !normalise {
+        return Ok(q);
+    }
+    let scale = scalar(&qa.abs()?.mean_all()?)?.max(1e-6);
+    q.affine(1.0 / scale as f64, 0.0)
+}
+
+/// Imitation of the demonstrated actions: the cross-entropy of the masked
+/// logits `out [n, a]` at the stored actions, averaged over the rows whose
+/// flag is 1 and multiplied by `weight`. `None` when no row is flagged.
+pub(crate) fn imitation_ce(
+    out: &Tensor,
+    mneg: &Tensor,
+    act: &[usize],
+    flags: &[f32],
+    weight: f64,
+) -> CResult<Option<Tensor>> {
+    let n_demo: f32 = flags.iter().sum();
+    if n_demo < 0.5 {
+        return Ok(None);
+    }
+    let n = act.len();
+    let a = out.dim(1)?;
+    let z = out.add(mneg)?;
+    let m = z.max_keepdim(1)?.detach();
+    let lse = z.broadcast_sub(&m)?.exp()?.sum_keepdim(1)?.log()?.add(&m)?;
+    let picked = z.mul(&super::nets::one_hot(act, a)?)?.sum_keepdim(1)?;
+    let nll = lse.sub(&picked)?.mul(&t2(flags, n, 1)?)?;
+    Ok(Some(nll.sum_all()?.affine(weight / n_demo as f64, 0.0)?))
+}
+
+/// DQfD's large-margin loss on the demonstrated rows of `q [n, a]`:
+/// `max_a (Q(s, a) + margin [a != a_E]) - Q(s, a_E)` over the feasible
+/// actions, averaged over the flagged rows and multiplied by `weight`.
+pub(crate) fn imitation_margin(
+    q: &Tensor,
+    mneg: &Tensor,
+    act: &[usize],
+    flags: &[f32],
+    margin: f32,
+    weight: f64,
+) -> CResult<Option<Tensor>> {
+    let n_demo: f32 = flags.iter().sum();
+    if n_demo < 0.5 {
+        return Ok(None);
+    }
+    let n = act.len();
+    let a = q.dim(1)?;
+    let mut l = vec![margin; n * a];
+    for (r, &x) in act.iter().enumerate() {
+        l[r * a + x] = 0.0;
+    }
+    let best = q.add(mneg)?.add(&t2(&l, n, a)?)?.max_keepdim(1)?;
+    let qe = q.mul(&super::nets::one_hot(act, a)?)?.sum_keepdim(1)?;
+    let j = best.sub(&qe)?.mul(&t2(flags, n, 1)?)?;
+    Ok(Some(j.sum_all()?.affine(weight / n_demo as f64, 0.0)?))
+}

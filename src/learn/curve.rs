@@ -18,6 +18,9 @@ pub(crate) struct Row {
     pub(crate) produced: Vec<f64>,
     pub(crate) updates: u64,
     pub(crate) wall_s: f64,
+    /// Mean satisfaction of the greedy policy on the validation seeds, when
+    /// it was validated after this episode.
+    pub(crate) validation: Option<f64>,
 }
 
 impl Row {
@@ -29,7 +32,8 @@ impl Row {
             self.satisfaction,
             self.produced,
             self.updates,
-            self.wall_s
+            self.wall_s,
+            self.validation
         ])
     }
 
@@ -48,6 +52,10 @@ impl Row {
                 .collect::<Option<_>>()?,
             updates: a.get(5)?.as_u64()?,
             wall_s: a.get(6)?.as_f64()?,
+            validation: match a.get(7) {
+                None | Some(Value::Null) => None,
+                Some(v) => Some(v.as_f64()?),
+            },
         })
     }
 }
@@ -58,7 +66,7 @@ pub(crate) fn write_csv(path: &Path, products: &[String], rows: &[Row]) -> Resul
     for p in products {
         s.push_str(&format!(",produced_{p}"));
     }
-    s.push_str(",updates,wall_s\n");
+    s.push_str(",updates,wall_s,validation_satisfaction\n");
     for r in rows {
         s.push_str(&format!(
             "{},{},{:.6},{:.6}",
@@ -67,7 +75,11 @@ pub(crate) fn write_csv(path: &Path, products: &[String], rows: &[Row]) -> Resul
         for y in &r.produced {
             s.push_str(&format!(",{y}"));
         }
-        s.push_str(&format!(",{},{:.3}\n", r.updates, r.wall_s));
+        s.push_str(&format!(",{},{:.3},", r.updates, r.wall_s));
+        if let Some(v) = r.validation {
+            s.push_str(&format!("{v:.6}"));
+        }
+        s.push('\n');
     }
     write_atomic(path, s.as_bytes())
 }
@@ -92,9 +104,15 @@ fn draw(file: &Path, rows: &[Row], title: &str, text: bool) -> std::result::Resu
                 .collect(),
         ),
     ];
-    for (panel, (name, pts)) in panels.iter().zip(series.iter()) {
+    let val: Vec<(f64, f64)> = rows
+        .iter()
+        .filter_map(|r| r.validation.map(|v| (r.episode as f64, v)))
+        .collect();
+    for (i, (panel, (name, pts))) in panels.iter().zip(series.iter()).enumerate() {
+        let extra: &[(f64, f64)] = if i == 1 { &val } else { &[] };
         let (mut lo, mut hi) = pts
             .iter()
+            .chain(extra)
             .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| {
                 (a.min(p.1), b.max(p.1))
             });
@@ -123,6 +141,12 @@ fn draw(file: &Path, rows: &[Row], title: &str, text: bool) -> std::result::Resu
         chart
             .draw_series(LineSeries::new(pts.iter().copied(), &BLUE))
             .map_err(|e| e.to_string())?;
+        if !extra.is_empty() {
+            // The greedy policy on the validation seeds.
+            chart
+                .draw_series(LineSeries::new(extra.iter().copied(), &RED))
+                .map_err(|e| e.to_string())?;
+        }
     }
     root.present().map_err(|e| e.to_string())
 }

@@ -7,8 +7,8 @@
 //! the critic.
 
 use super::agent::{
-    mask_neg, masked_argmax_rows, pick, reward_notdone, scalar, t2, wait_hinge, Dims, Learner,
-    Losses, Shape,
+    imitating, imitation_ce, mask_neg, masked_argmax_rows, pick, q_term, reward_notdone, scalar,
+    t2, wait_hinge, Dims, Learner, Losses, Shape,
 };
 use super::hyper::HyperParams;
 use super::nets::{
@@ -129,10 +129,21 @@ impl Learner for Ddpg {
         let logits = self.actor.forward(&obs)?;
         let mut parts = vec![x];
         let mut hinge: Option<Tensor> = None;
+        let mut bc: Option<Tensor> = None;
         for j in 0..dm.k {
             let head = logits.narrow(1, j * dm.a, dm.a)?;
             let mneg = mask_neg(&b.mask[j], n, dm.a)?;
             parts.push(st_gumbel_softmax(&head, &mneg, self.h.gumbel_temp, rng)?);
+            if imitating(&self.h) {
+                if let Some(c) =
+                    imitation_ce(&head, &mneg, &b.act[j], &b.demo[j], self.h.bc_weight)?
+                {
+                    bc = Some(match bc {
+                        Some(x) => c.add(&x)?,
+                        None => c,
+                    });
+                }
+            }
             if let Some(h) = wait_hinge(&head, &b.mask[j], n, dm.a)? {
                 hinge = Some(match hinge {
                     Some(x) => h.add(&x)?,
@@ -141,7 +152,10 @@ impl Learner for Ddpg {
             }
         }
         let qa = self.critic.forward(&Tensor::cat(&parts, 1)?, &none)?;
-        let mut aloss = qa.mean_all()?.neg()?;
+        let mut aloss = q_term(&qa, imitating(&self.h))?;
+        if let Some(c) = bc {
+            aloss = aloss.add(&c)?;
+        }
         if self.h.actor_reg > 0.0 {
             aloss = aloss.add(&logits.sqr()?.mean_all()?.affine(self.h.actor_reg, 0.0)?)?;
         }

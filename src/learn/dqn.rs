@@ -6,8 +6,13 @@
 //! Every sampled epoch contributes one row per robot.
 
 use super::agent::{
-    masked_argmax_rows, pick, reward_notdone, scalar, t2, wait_hinge, Dims, Learner, Losses, Shape,
+    imitating, imitation_margin, mask_neg, masked_argmax_rows, pick, reward_notdone, scalar, t2,
+    wait_hinge, Dims, Learner, Losses, Shape,
 };
+
+/// DQfD's margin between a demonstrated action and the others, in units of
+/// the scaled return.
+const DQFD_MARGIN: f32 = 0.1;
 use super::hyper::HyperParams;
 use super::nets::{hard_update, one_hot, soft_update, Adam, CResult, Mlp};
 use super::replay::Batch;
@@ -108,6 +113,15 @@ impl Learner for Dqn {
         let mask: Vec<f32> = b.mask.concat();
         if let Some(h) = wait_hinge(&q_all, &mask, dm.k * n, dm.a)? {
             loss = loss.add(&h)?;
+        }
+        if imitating(&self.h) {
+            let flags: Vec<f32> = b.demo.concat();
+            let mneg = mask_neg(&mask, dm.k * n, dm.a)?;
+            if let Some(j) =
+                imitation_margin(&q_all, &mneg, &acts, &flags, DQFD_MARGIN, self.h.bc_weight)?
+            {
+                loss = loss.add(&j)?;
+            }
         }
         self.opt.step(&loss.backward()?)?;
         soft_update(&self.net.params("q"), &self.target.params("q"), self.h.tau)?;

@@ -69,6 +69,37 @@ pub struct HyperParams {
     pub actor_reg: f64,
     /// Episodes between checkpoints (the last episode is always saved).
     pub checkpoint_every: usize,
+    /// Demonstrator: the dispatching rule whose decisions drive the first
+    /// `demo_episodes` episodes and are kept in a demonstration store of
+    /// their own ("learning from demonstrations", as DDPGfD and DQfD do).
+    /// `none` turns demonstrations off.
+    pub demo: String,
+    /// Episodes whose behaviour is the demonstrator (with the epsilon
+    /// exploration of their episode on top).
+    pub demo_episodes: usize,
+    /// Fraction of every minibatch drawn from the demonstration store.
+    pub demo_frac: f64,
+    /// Weight of the imitation term on demonstrated actions: the
+    /// cross-entropy of the masked actor logits (actor-critic algorithms,
+    /// with the Q term divided by its mean magnitude as in TD3+BC), or the
+    /// large-margin loss of DQfD (DQN). 0 turns it off.
+    pub bc_weight: f64,
+    /// Episodes between two validations of the greedy policy (0 = never;
+    /// then `policy.safetensors` is the last policy).
+    pub select_every: usize,
+    /// Validation episodes (seeds `select_seed ..`): the policy file is the
+    /// policy of the best mean satisfaction over them.
+    pub select_episodes: usize,
+    /// Mean length, in decision epochs, of an exploratory wait: when
+    /// exploration makes a robot wait (idling allowed), it keeps waiting at
+    /// its next `1 + Geometric` epochs with this mean, as temporally
+    /// extended epsilon-greedy does (Dabney, Ostrovski and Barreto 2021),
+    /// since a single wait rarely shows what holding a robot back is worth.
+    /// 0 = single waits.
+    pub wait_hold: f64,
+    /// First validation seed. Training episodes draw their seeds from
+    /// SplitMix64 and never meet this range.
+    pub select_seed: u64,
 }
 
 impl Default for HyperParams {
@@ -95,12 +126,20 @@ impl Default for HyperParams {
             grad_clip: 1.0,
             actor_reg: 1e-3,
             checkpoint_every: 1,
+            demo: "fcfs-backlog".to_string(),
+            demo_episodes: 10,
+            demo_frac: 0.25,
+            bc_weight: 1.0,
+            select_every: 1,
+            select_episodes: 40,
+            select_seed: 500_000,
+            wait_hold: 0.0,
         }
     }
 }
 
 /// Every key [`HyperParams::set`] accepts.
-pub const KEYS: [&str; 21] = [
+pub const KEYS: [&str; 29] = [
     "hidden",
     "demand_hidden",
     "gamma",
@@ -122,6 +161,14 @@ pub const KEYS: [&str; 21] = [
     "grad_clip",
     "actor_reg",
     "checkpoint_every",
+    "demo",
+    "demo_episodes",
+    "demo_frac",
+    "bc_weight",
+    "select_every",
+    "select_episodes",
+    "select_seed",
+    "wait_hold",
 ];
 
 fn bad(name: &str, message: impl Into<String>) -> Error {
@@ -195,6 +242,23 @@ impl HyperParams {
             "grad_clip" => self.grad_clip = as_f64(label, v)?,
             "actor_reg" => self.actor_reg = as_f64(label, v)?,
             "checkpoint_every" => self.checkpoint_every = as_usize(label, v)?,
+            "demo" => {
+                self.demo = v
+                    .as_str()
+                    .ok_or_else(|| bad(label, format!("expected a rule name or none, found {v}")))?
+                    .to_string()
+            }
+            "demo_episodes" => self.demo_episodes = as_usize(label, v)?,
+            "demo_frac" => self.demo_frac = as_f64(label, v)?,
+            "bc_weight" => self.bc_weight = as_f64(label, v)?,
+            "wait_hold" => self.wait_hold = as_f64(label, v)?,
+            "select_every" => self.select_every = as_usize(label, v)?,
+            "select_episodes" => self.select_episodes = as_usize(label, v)?,
+            "select_seed" => {
+                self.select_seed = v
+                    .as_u64()
+                    .ok_or_else(|| bad(label, format!("expected a seed (u64), found {v}")))?
+            }
             _ => {
                 return Err(bad(
                     label,
@@ -239,6 +303,31 @@ impl HyperParams {
         unit("tau", self.tau, true)?;
         unit("eps_start", self.eps_start, false)?;
         unit("eps_end", self.eps_end, false)?;
+        unit("demo_frac", self.demo_frac, false)?;
+        if self.demo != "none" && crate::policy::rules::RuleKind::from_name(&self.demo).is_none() {
+            return Err(bad(
+                &f("demo"),
+                format!(
+                    "unknown rule {:?}; known: none, {}",
+                    self.demo,
+                    crate::policy::rules::RuleKind::ALL
+                        .map(|k| k.name())
+                        .join(", ")
+                ),
+            ));
+        }
+        if self.demo == "random" {
+            return Err(bad(
+                &f("demo"),
+                "random is no demonstrator; name a rule or none",
+            ));
+        }
+        if self.select_every > 0 && self.select_episodes == 0 {
+            return Err(bad(
+                &f("select_episodes"),
+                "must be at least 1 when select_every is not 0",
+            ));
+        }
         for (k, x) in [
             ("actor_lr", self.actor_lr),
             ("critic_lr", self.critic_lr),
@@ -254,6 +343,8 @@ impl HyperParams {
             ("actor_reg", self.actor_reg),
             ("reward_rate_s", self.reward_rate_s),
             ("shaping", self.shaping),
+            ("bc_weight", self.bc_weight),
+            ("wait_hold", self.wait_hold),
         ] {
             if !(x >= 0.0 && x.is_finite()) {
                 return Err(bad(&f(k), format!("{x} must be zero or positive")));
@@ -275,6 +366,11 @@ impl HyperParams {
             ));
         }
         Ok(())
+    }
+
+    /// The demonstrator, if any.
+    pub fn demo_rule(&self) -> Option<crate::policy::rules::RuleKind> {
+        crate::policy::rules::RuleKind::from_name(&self.demo)
     }
 
     /// Epsilon at 0-based episode `e`.

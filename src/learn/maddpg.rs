@@ -15,8 +15,8 @@
 //! only the actor's optimizer steps.
 
 use super::agent::{
-    mask_neg, masked_argmax_rows, pick, reward_notdone, scalar, t2, wait_hinge, Dims, Learner,
-    Losses, Shape,
+    imitating, imitation_ce, mask_neg, masked_argmax_rows, pick, q_term, reward_notdone, scalar,
+    t2, wait_hinge, Dims, Learner, Losses, Shape,
 };
 use super::hyper::HyperParams;
 use super::nets::{
@@ -192,7 +192,14 @@ impl Learner for Maddpg {
             }
             let xa_pi = Tensor::cat(&parts, 1)?;
             let qa = self.critics[k].forward(&xa_pi, &d)?;
-            let mut aloss = qa.mean_all()?.neg()?;
+            let mut aloss = q_term(&qa, imitating(&self.h))?;
+            if imitating(&self.h) {
+                if let Some(bc) =
+                    imitation_ce(&logits, &mneg, &b.act[k], &b.demo[k], self.h.bc_weight)?
+                {
+                    aloss = aloss.add(&bc)?;
+                }
+            }
             if self.h.actor_reg > 0.0 {
                 aloss = aloss.add(&logits.sqr()?.mean_all()?.affine(self.h.actor_reg, 0.0)?)?;
             }

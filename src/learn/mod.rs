@@ -98,6 +98,9 @@ pub struct EpisodeReport {
     pub updates_per_s: f64,
     /// Wall seconds of the run so far.
     pub wall_s: f64,
+    /// Mean satisfaction of the greedy policy on the validation seeds, when
+    /// it was validated after this episode (`HyperParams::select_every`).
+    pub validation: Option<f64>,
 }
 
 /// The result of a finished run.
@@ -112,6 +115,9 @@ pub struct TrainSummary {
     pub transferred: Vec<String>,
     /// Gradient updates of the whole run.
     pub updates: u64,
+    /// The episode after which the policy in the file was validated best,
+    /// and its mean validation satisfaction (`None` without validation).
+    pub selected: Option<(usize, f64)>,
 }
 
 /// Train, writing `out_dir/{policy.safetensors, checkpoint.safetensors,
@@ -161,6 +167,7 @@ pub fn train(
         curve_png: out_dir.join("curve.png"),
         transferred,
         updates: t.updates,
+        selected: t.selected(),
     };
     let mut saved_at = usize::MAX;
     while t.episode < opts.episodes {
@@ -177,6 +184,7 @@ pub fn train(
             updates: row.updates,
             updates_per_s: (row.updates - u0) as f64 / dt,
             wall_s: row.wall_s,
+            validation: row.validation,
         };
         t.curve.push(row);
         if t.episode % opts.hyper.checkpoint_every == 0 || t.episode == opts.episodes {

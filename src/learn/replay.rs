@@ -2,7 +2,8 @@
 //! every algorithm needs: the global state `s`, the demand input `d`, each
 //! robot's observation and mask at its turn, the joint action (a robot that
 //! was busy contributes the wait action), the reward and the end-of-shift
-//! flag. The next state of record `i` is record `i + 1`, so next-state
+//! flag, and per robot whether its action was a demonstration (see
+//! `HyperParams::demo`). The next state of record `i` is record `i + 1`, so next-state
 //! observations and masks are stored once; the newest record, whose successor
 //! does not exist yet, is never sampled.
 
@@ -25,9 +26,10 @@ pub(crate) struct Layout {
 }
 
 impl Layout {
-    /// Floats per record: s, d, K obs, K masks, K actions, reward, done.
+    /// Floats per record: s, d, K obs, K masks, K actions, reward, done,
+    /// K demonstration flags.
     pub(crate) fn stride(&self) -> usize {
-        self.s + self.d + self.k * self.o + self.k * self.a + self.k + 2
+        self.s + self.d + self.k * self.o + self.k * self.a + self.k + 2 + self.k
     }
     fn off_d(&self) -> usize {
         self.s
@@ -44,6 +46,9 @@ impl Layout {
     fn off_r(&self) -> usize {
         self.off_act() + self.k
     }
+    fn off_demo(&self) -> usize {
+        self.off_r() + 2
+    }
 }
 
 /// A sampled minibatch, field by field, row-major.
@@ -58,6 +63,8 @@ pub(crate) struct Batch {
     pub(crate) mask: Vec<Vec<f32>>,
     /// Per robot, `n` action indices.
     pub(crate) act: Vec<Vec<usize>>,
+    /// Per robot, `n` flags: 1 where the action is a demonstration to imitate.
+    pub(crate) demo: Vec<Vec<f32>>,
     pub(crate) reward: Vec<f32>,
     pub(crate) done: Vec<f32>,
     pub(crate) next_s: Vec<f32>,
@@ -94,7 +101,7 @@ impl Replay {
         self.len.saturating_sub(1)
     }
 
-    /// Store one epoch. `obs` is `k * o`, `mask` `k * a`, `act` `k`.
+    /// Store one epoch. `obs` is `k * o`, `mask` `k * a`, `act` and `demo` `k`.
     #[allow(clippy::too_many_arguments)]
     pub(crate) fn push(
         &mut self,
@@ -103,6 +110,7 @@ impl Replay {
         obs: &[f32],
         mask: &[bool],
         act: &[usize],
+        demo: &[bool],
         reward: f32,
         done: bool,
     ) {
@@ -126,6 +134,9 @@ impl Replay {
         }
         row[l.off_r()] = reward;
         row[l.off_r() + 1] = done as u8 as f32;
+        for (x, &f) in row[l.off_demo()..l.off_demo() + l.k].iter_mut().zip(demo) {
+            *x = f as u8 as f32;
+        }
         self.pos = (self.pos + 1) % self.cap;
         self.len = (self.len + 1).min(self.cap);
     }
@@ -153,6 +164,7 @@ impl Replay {
             obs: vec![Vec::with_capacity(n * l.o); l.k],
             mask: vec![Vec::with_capacity(n * l.a); l.k],
             act: vec![Vec::with_capacity(n); l.k],
+            demo: vec![Vec::with_capacity(n); l.k],
             reward: Vec::with_capacity(n),
             done: Vec::with_capacity(n),
             next_s: Vec::with_capacity(n * l.s),
@@ -177,11 +189,40 @@ impl Replay {
                 b.mask[k].extend_from_slice(&row[mo..mo + l.a]);
                 b.next_mask[k].extend_from_slice(&next[mo..mo + l.a]);
                 b.act[k].push(row[l.off_act() + k] as usize);
+                b.demo[k].push(row[l.off_demo() + k]);
             }
             b.reward.push(row[l.off_r()]);
             b.done.push(row[l.off_r() + 1]);
         }
         b
+    }
+}
+
+impl Batch {
+    /// Append `other`'s rows (same layout).
+    pub(crate) fn extend(&mut self, other: Batch) {
+        self.n += other.n;
+        self.s.extend(other.s);
+        self.d.extend(other.d);
+        self.reward.extend(other.reward);
+        self.done.extend(other.done);
+        self.next_s.extend(other.next_s);
+        self.next_d.extend(other.next_d);
+        let per_robot = [
+            (&mut self.obs, other.obs),
+            (&mut self.mask, other.mask),
+            (&mut self.demo, other.demo),
+            (&mut self.next_obs, other.next_obs),
+            (&mut self.next_mask, other.next_mask),
+        ];
+        for (mine, theirs) in per_robot {
+            for (m, t) in mine.iter_mut().zip(theirs) {
+                m.extend(t);
+            }
+        }
+        for (m, t) in self.act.iter_mut().zip(other.act) {
+            m.extend(t);
+        }
     }
 }
 
@@ -202,7 +243,16 @@ mod tests {
 
     fn push(r: &mut Replay, x: f32, done: bool) {
         let mask = [true, false, true, true, false, false, false, true];
-        r.push(&[x, x], &[x], &[x; 6], &mask, &[2, 3], x, done);
+        r.push(
+            &[x, x],
+            &[x],
+            &[x; 6],
+            &mask,
+            &[2, 3],
+            &[x == 4.0, false],
+            x,
+            done,
+        );
     }
 
     #[test]
@@ -222,6 +272,17 @@ mod tests {
             assert_eq!(b.done[0], (x == 3.0) as u8 as f32);
             assert_eq!(b.act[1][0], 3);
             assert_eq!(b.mask[1], vec![0.0, 0.0, 0.0, 1.0]);
+            assert_eq!(b.demo[0][0], (x == 4.0) as u8 as f32);
+            assert_eq!(b.demo[1][0], 0.0);
         }
+        // Position 4 holds record 4; positions 0 and 1 records 5 and 6.
+        let mut two = r.gather(&[4]);
+        two.extend(r.gather(&[0, 1]));
+        assert_eq!(two.n, 3);
+        assert_eq!(two.reward, vec![4.0, 5.0, 6.0]);
+        assert_eq!(two.demo[0], vec![1.0, 0.0, 0.0]);
+        assert_eq!(two.act[1], vec![3, 3, 3]);
+        assert_eq!(two.obs[1].len(), 3 * 3);
+        assert_eq!(two.next_s[2 * 2], 7.0);
     }
 }

@@ -108,10 +108,12 @@ fn critic_loss_falls_on_a_fixed_batch() {
 fn the_actor_moves_through_the_critic() {
     let line = short_case();
     for algo in Algo::ALL {
-        // No logit penalty: any movement comes from the critic's gradient.
+        // No logit penalty and no imitation: any movement comes from the
+        // critic's gradient.
         let h = HyperParams {
             warmup: 1_000_000,
             actor_reg: 0.0,
+            bc_weight: 0.0,
             ..small()
         };
         let mut t = Trainer::new(&line, algo, ObsLayout::Extended, &h, 8).unwrap();
@@ -195,4 +197,188 @@ fn the_light_path_gives_the_candle_actors_outputs() {
             );
         }
     }
+}
+
+#[test]
+fn demonstration_episodes_are_the_rules_episodes_kept_apart() {
+    let line = short_case();
+    // No exploration: the demonstration episode is exactly fcfs-backlog's.
+    let h = HyperParams {
+        demo_episodes: 1,
+        eps_start: 0.0,
+        eps_end: 0.0,
+        ..small()
+    };
+    let mut t = Trainer::new(&line, Algo::ModifiedMaddpg, ObsLayout::Extended, &h, 4).unwrap();
+    let row = t.run_episode().unwrap();
+    let mut sim = Sim::new(line.clone(), 0);
+    let mut rule = Rule::new(RuleKind::FcfsBacklog);
+    let mut mask = Vec::new();
+    crate::eval::run_episode(&mut sim, &mut rule, episode_seed(4, 0), &mut mask).unwrap();
+    let m = sim.metrics_without_bound();
+    assert_eq!(row.produced, m.produced);
+    assert_eq!(row.satisfaction, m.satisfaction);
+    assert_eq!(t.demos.len, t.replay.len);
+    let b = all_records(&t);
+    let a_n = t.dims.a;
+    let mut flagged = 0;
+    for k in 0..t.dims.k {
+        for i in 0..b.n {
+            let asked_with_task = b.mask[k][i * a_n..(i + 1) * a_n - 1]
+                .iter()
+                .any(|&x| x > 0.5)
+                && b.act[k][i] != a_n - 1;
+            // A demonstrated action is a task the robot chose; idle robots
+            // and waits carry no flag.
+            if b.demo[k][i] > 0.5 {
+                assert!(asked_with_task, "flag on a non-task at {i}");
+                flagged += 1;
+            }
+        }
+    }
+    assert!(
+        flagged as u64 >= m.decisions / 2,
+        "{flagged} flags for {} decisions",
+        m.decisions
+    );
+    // The learner's own episode: the store keeps the demonstrations only.
+    let demos = t.demos.len;
+    t.run_episode().unwrap();
+    assert_eq!(t.demos.len, demos);
+    assert!(t.replay.len > demos);
+    let idx: Vec<usize> = (demos..t.replay.len - 1).collect();
+    let own = t.replay.gather(&idx);
+    assert!(own.demo.iter().flatten().all(|&f| f == 0.0));
+}
+
+#[test]
+fn imitation_pulls_every_actor_to_the_demonstrator() {
+    let line = short_case();
+    for algo in Algo::ALL {
+        let h = HyperParams {
+            warmup: 1_000_000,
+            demo_episodes: 1,
+            eps_start: 0.0,
+            eps_end: 0.0,
+            bc_weight: 20.0,
+            ..small()
+        };
+        let mut t = Trainer::new(&line, algo, ObsLayout::Extended, &h, 9).unwrap();
+        t.run_episode().unwrap();
+        let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(3);
+        let probe = t.demos.sample(256, &mut rng);
+        let agree = |t: &Trainer| -> f64 {
+            let (mut hit, mut n) = (0usize, 0usize);
+            let o = t.dims.o;
+            let a_n = t.dims.a;
+            for k in 0..t.dims.k {
+                for i in 0..probe.n {
+                    if probe.demo[k][i] < 0.5 {
+                        continue;
+                    }
+                    let mut obs_all = Vec::new();
+                    for j in 0..t.dims.k {
+                        obs_all.extend_from_slice(&probe.obs[j][i * o..(i + 1) * o]);
+                    }
+                    let out = t.learner.actor_output(k, &obs_all).unwrap();
+                    let m = &probe.mask[k][i * a_n..(i + 1) * a_n];
+                    let a = super::nets::masked_argmax(&out, |x| m[x] > 0.5);
+                    hit += (a == probe.act[k][i]) as usize;
+                    n += 1;
+                }
+            }
+            hit as f64 / n as f64
+        };
+        let before = agree(&t);
+        for _ in 0..400 {
+            let b = t.demos.sample(64, &mut rng);
+            t.learner.update(&b, &mut rng).unwrap();
+        }
+        let after = agree(&t);
+        assert!(
+            after > 0.8 && after > before,
+            "{}: agreement with the demonstrator {before:.3} -> {after:.3}",
+            algo.name()
+        );
+    }
+}
+
+#[test]
+fn the_policy_file_holds_the_best_validated_actors() {
+    let line = short_case();
+    let h = HyperParams {
+        select_every: 1,
+        select_episodes: 3,
+        select_seed: 42,
+        ..small()
+    };
+    let mut t = Trainer::new(&line, Algo::Maddpg, ObsLayout::Extended, &h, 6).unwrap();
+    let mut rows = Vec::new();
+    for _ in 0..4 {
+        rows.push(t.run_episode().unwrap());
+    }
+    let vals: Vec<f64> = rows.iter().map(|r| r.validation.unwrap()).collect();
+    let best = vals.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
+    let first_best = vals.iter().position(|&v| v == best).unwrap() + 1;
+    assert_eq!(t.selected(), Some((first_best, best)));
+    let (meta, tensors) = t.policy().unwrap();
+    assert_eq!(meta.extra["selected_episode"], first_best.to_string());
+    // The file's actors score exactly the recorded validation.
+    let bytes = policy_bytes(&meta, &tensors).unwrap();
+    let ms = crate::eval::run_episodes(
+        &line,
+        || NeuralPolicy::from_bytes(&bytes, "test"),
+        3,
+        42,
+        1,
+        &|| {},
+    )
+    .unwrap();
+    let score = ms.iter().map(|m| m.satisfaction).sum::<f64>() / 3.0;
+    assert_eq!(score, best);
+    // Without validation the file holds the last actors.
+    let h0 = HyperParams {
+        select_every: 0,
+        ..h
+    };
+    let mut t0 = Trainer::new(&line, Algo::Maddpg, ObsLayout::Extended, &h0, 6).unwrap();
+    assert!(t0.run_episode().unwrap().validation.is_none());
+    assert_eq!(t0.selected(), None);
+}
+
+#[test]
+fn exploratory_waits_are_held_when_asked() {
+    let line = short_case();
+    let waits = |hold: f64| -> f64 {
+        let h = HyperParams {
+            no_idle: false,
+            demo: "none".into(),
+            warmup: 1_000_000,
+            wait_hold: hold,
+            ..small()
+        };
+        let mut t = Trainer::new(&line, Algo::Dqn, ObsLayout::Extended, &h, 2).unwrap();
+        t.run_episode().unwrap();
+        let b = all_records(&t);
+        let a_n = t.dims.a;
+        let (mut w, mut n) = (0usize, 0usize);
+        for k in 0..t.dims.k {
+            for i in 0..b.n {
+                if b.mask[k][i * a_n..(i + 1) * a_n - 1]
+                    .iter()
+                    .any(|&x| x > 0.5)
+                {
+                    n += 1;
+                    w += (b.act[k][i] == a_n - 1) as usize;
+                }
+            }
+        }
+        w as f64 / n as f64
+    };
+    let (single, held) = (waits(0.0), waits(5.0));
+    assert!(single > 0.05, "uniform exploration waits {single:.3}");
+    assert!(
+        held > 1.5 * single,
+        "held waits {held:.3} vs single {single:.3}"
+    );
 }

@@ -15,7 +15,11 @@ use super::Algo;
 use crate::env::{self, ObsLayout};
 use crate::error::{Error, Result};
 use crate::line::Line;
-use crate::policy::neural::{write_policy, ActorKind, PolicyMeta, PolicyTensors};
+use crate::policy::neural::{
+    policy_bytes, write_policy, ActorKind, NeuralPolicy, PolicyMeta, PolicyTensors,
+};
+use crate::policy::rules::Rule;
+use crate::policy::Policy;
 use crate::sim::Sim;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -67,6 +71,13 @@ pub(crate) struct Trainer {
     pub(crate) seed: u64,
     pub(crate) learner: Box<dyn Learner>,
     pub(crate) replay: Replay,
+    /// The demonstrator's records (see `HyperParams::demo`), never
+    /// overwritten by the learner's own.
+    pub(crate) demos: Replay,
+    demo_rule: Option<Rule>,
+    /// The policy of the best validation so far: (mean satisfaction, the
+    /// episode after which it was validated, its actor tensors).
+    best: Option<(f64, usize, Vec<PolicyTensors>)>,
     rng_explore: ChaCha8Rng,
     rng_sample: ChaCha8Rng,
     rng_update: ChaCha8Rng,
@@ -137,6 +148,9 @@ impl Trainer {
             seed,
             learner,
             replay: Replay::new(lay, h.replay),
+            demos: Replay::new(lay, h.replay),
+            demo_rule: h.demo_rule().map(Rule::new),
+            best: None,
             rng_explore: stream(seed, STREAM_EXPLORE),
             rng_sample: stream(seed, STREAM_SAMPLE),
             rng_update: stream(seed, STREAM_UPDATE),
@@ -161,6 +175,13 @@ impl Trainer {
         let wait = a_n - 1;
         let seed = episode_seed(self.seed, self.episode);
         let eps_ep = self.h.epsilon(self.episode);
+        let demo_ep = self.episode < self.h.demo_episodes && self.demo_rule.is_some();
+        if let (true, Some(rule)) = (demo_ep, self.demo_rule.as_mut()) {
+            rule.reset(seed);
+        }
+        let mut demo_flags = vec![false; k_n];
+        // Epochs each robot still holds an exploratory wait.
+        let mut hold = vec![0u32; k_n];
         self.sim.reset(seed);
         let mut s = vec![0.0f32; dm.s];
         let mut d = vec![0.0f32; dm.d];
@@ -196,20 +217,44 @@ impl Trainer {
                 obs_rec[k * o_n..(k + 1) * o_n].copy_from_slice(&obs_now[k * o_n..(k + 1) * o_n]);
                 mask_rec[k * a_n..(k + 1) * a_n].copy_from_slice(&mask);
                 act[k] = wait;
+                demo_flags[k] = false;
                 if !self.sim.awaits(k) {
                     continue;
                 }
                 feasible.clear();
                 feasible.extend((0..wait).filter(|&i| mask[i]));
-                let eps = if self.replay.len < self.h.warmup {
+                let any_task = !feasible.is_empty();
+                if mask[wait] {
+                    // Only when idling is allowed: exploration may wait too.
+                    feasible.push(wait);
+                }
+                let eps = if self.replay.len < self.h.warmup && !demo_ep {
                     1.0
                 } else {
                     eps_ep
                 };
-                let a = if feasible.is_empty() {
+                let a = if !any_task {
+                    wait
+                } else if hold[k] > 0 && mask[wait] {
+                    hold[k] -= 1;
                     wait
                 } else if self.rng_explore.random::<f64>() < eps {
-                    feasible[self.rng_explore.random_range(0..feasible.len())]
+                    let a = feasible[self.rng_explore.random_range(0..feasible.len())];
+                    if a == wait && self.h.wait_hold > 0.0 {
+                        // 1 + Geometric(p) extra epochs, mean wait_hold.
+                        let p = 1.0 / (1.0 + self.h.wait_hold);
+                        let u: f64 = self.rng_explore.random::<f64>().max(1e-12);
+                        hold[k] = (u.ln() / (1.0 - p).ln()).floor().min(1e6) as u32;
+                    }
+                    a
+                } else if let (true, Some(rule)) = (demo_ep, self.demo_rule.as_mut()) {
+                    // The rule decides on the simulator's own mask; it never
+                    // waits while a task is feasible.
+                    let mut sim_mask = mask.clone();
+                    sim_mask[wait] = true;
+                    let a = rule.decide(&self.sim, k, &sim_mask);
+                    demo_flags[k] = mask[a];
+                    a
                 } else {
                     self.learner
                         .act(k, &obs_now, &mask, true, &mut self.rng_explore)
@@ -239,13 +284,33 @@ impl Trainer {
             phi_prev = phi;
             t_prev = step.time_s;
             ppl_prev = self.sim.ppl();
-            self.replay
-                .push(&s, &d, &obs_rec, &mask_rec, &act, r as f32, step.done);
+            self.replay.push(
+                &s,
+                &d,
+                &obs_rec,
+                &mask_rec,
+                &act,
+                &demo_flags,
+                r as f32,
+                step.done,
+            );
+            if demo_ep {
+                self.demos.push(
+                    &s,
+                    &d,
+                    &obs_rec,
+                    &mask_rec,
+                    &act,
+                    &demo_flags,
+                    r as f32,
+                    step.done,
+                );
+            }
             self.epochs += 1;
             if self.replay.sampleable() >= self.h.warmup.max(self.h.batch)
                 && self.epochs % self.h.update_every as u64 == 0
             {
-                let batch = self.replay.sample(self.h.batch, &mut self.rng_sample);
+                let batch = self.sample_batch();
                 self.learner
                     .update(&batch, &mut self.rng_update)
                     .map_err(ce)?;
@@ -254,6 +319,11 @@ impl Trainer {
         }
         let m = self.sim.metrics_without_bound();
         self.episode += 1;
+        let validation = if self.h.select_every > 0 && self.episode % self.h.select_every == 0 {
+            Some(self.validate()?)
+        } else {
+            None
+        };
         Ok(Row {
             episode: self.episode,
             seed,
@@ -262,7 +332,53 @@ impl Trainer {
             produced: m.produced.clone(),
             updates: self.updates,
             wall_s: self.wall_s(),
+            validation,
         })
+    }
+
+    /// The best validation so far: (episode, mean satisfaction).
+    pub(crate) fn selected(&self) -> Option<(usize, f64)> {
+        self.best.as_ref().map(|(score, e, _)| (*e, *score))
+    }
+
+    /// A minibatch: `demo_frac` of it from the demonstrations (while there
+    /// are any), the rest from the replay.
+    fn sample_batch(&mut self) -> super::replay::Batch {
+        let n_demo = if self.demos.sampleable() > 0 {
+            ((self.h.batch as f64 * self.h.demo_frac).round() as usize).min(self.h.batch - 1)
+        } else {
+            0
+        };
+        let mut b = self
+            .replay
+            .sample(self.h.batch - n_demo, &mut self.rng_sample);
+        if n_demo > 0 {
+            b.extend(self.demos.sample(n_demo, &mut self.rng_sample));
+        }
+        b
+    }
+
+    /// Mean satisfaction of the current greedy policy (through the policy
+    /// file's light path, exactly as `simulate --policy` runs it) on the
+    /// validation seeds; keeps it as the best policy when it beats every
+    /// earlier validation.
+    fn validate(&mut self) -> Result<f64> {
+        let (meta, tensors) = self.current_policy()?;
+        let bytes = policy_bytes(&meta, &tensors)?;
+        let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+        let ms = crate::eval::run_episodes(
+            &self.line,
+            || NeuralPolicy::from_bytes(&bytes, "validation"),
+            self.h.select_episodes,
+            self.h.select_seed,
+            threads,
+            &|| {},
+        )?;
+        let score = ms.iter().map(|m| m.satisfaction).sum::<f64>() / ms.len() as f64;
+        if self.best.as_ref().is_none_or(|(b, _, _)| score > *b) {
+            self.best = Some((score, self.episode, tensors));
+        }
+        Ok(score)
     }
 
     /// The shaping potential of the current state (see `HyperParams::shaping`).
@@ -289,8 +405,32 @@ impl Trainer {
         }
     }
 
-    /// The policy file's metadata and tensors.
+    /// The policy file: the best validated policy when validation is on,
+    /// the current actors otherwise.
     pub(crate) fn policy(&self) -> Result<(PolicyMeta, Vec<PolicyTensors>)> {
+        let (mut meta, tensors) = self.current_policy()?;
+        match &self.best {
+            Some((score, episode, best)) => {
+                meta.extra
+                    .insert("selected_episode".into(), episode.to_string());
+                meta.extra
+                    .insert("validation_satisfaction".into(), format!("{score:.6}"));
+                meta.extra.insert(
+                    "validation_seeds".into(),
+                    format!(
+                        "{}..{}",
+                        self.h.select_seed,
+                        self.h.select_seed + self.h.select_episodes as u64
+                    ),
+                );
+                Ok((meta, best.clone()))
+            }
+            None => Ok((meta, tensors)),
+        }
+    }
+
+    /// The current actors' metadata and tensors.
+    fn current_policy(&self) -> Result<(PolicyMeta, Vec<PolicyTensors>)> {
         let mut meta = PolicyMeta::for_line(
             &self.line,
             self.algo.name(),
@@ -322,6 +462,10 @@ impl Trainer {
             "gumbel_temp": h.gumbel_temp, "reward_scale": h.reward_scale,
             "reward_rate_s": h.reward_rate_s, "no_idle": h.no_idle, "shaping": h.shaping,
             "grad_clip": h.grad_clip, "actor_reg": h.actor_reg,
+            "demo": h.demo, "demo_episodes": h.demo_episodes, "demo_frac": h.demo_frac,
+            "bc_weight": h.bc_weight, "select_every": h.select_every,
+            "select_episodes": h.select_episodes, "select_seed": h.select_seed.to_string(),
+            "wait_hold": h.wait_hold,
         })
     }
 
@@ -341,6 +485,16 @@ impl Trainer {
             vec![self.replay.data.len()],
             &self.replay.data,
         );
+        ts.put(
+            "demos.data".into(),
+            vec![self.demos.data.len()],
+            &self.demos.data,
+        );
+        if let Some((_, _, best)) = &self.best {
+            for t in best {
+                ts.put(format!("best.{}", t.name), t.shape.clone(), &t.data);
+            }
+        }
         let meta = json!({
             "format": "fmsched-checkpoint",
             "fmsched_version": crate::VERSION,
@@ -356,6 +510,9 @@ impl Trainer {
             "wall_s": self.wall_s(),
             "replay_len": self.replay.len.to_string(),
             "replay_pos": self.replay.pos.to_string(),
+            "demos_len": self.demos.len.to_string(),
+            "demos_pos": self.demos.pos.to_string(),
+            "best": self.best.as_ref().map(|(score, episode, _)| json!([score, episode])),
             "opt_t": opt_t,
             "rng_explore": rng_state(&self.rng_explore),
             "rng_sample": rng_state(&self.rng_sample),
@@ -401,21 +558,40 @@ impl Trainer {
                 .ok_or_else(|| c.err(format!("optimizer {} step count missing", opt.name)))?;
             c.load_adam(opt, t)?;
         }
-        let len = c.u64("replay_len")? as usize;
-        let pos = c.u64("replay_pos")? as usize;
-        let stride = self.replay.lay.stride();
-        let n = c
-            .tensors
-            .get("replay.data")
-            .map(|(s, _)| s.iter().product::<usize>())
-            .unwrap_or(0);
-        let data = c.take("replay.data", &[n])?;
-        if len > self.replay.cap || pos >= self.replay.cap || data.len() != len * stride {
-            return Err(c.err("replay contents do not fit the replay size"));
+        for (name, ring) in [("replay", &mut self.replay), ("demos", &mut self.demos)] {
+            let len = c.u64(&format!("{name}_len"))? as usize;
+            let pos = c.u64(&format!("{name}_pos"))? as usize;
+            let stride = ring.lay.stride();
+            let key = format!("{name}.data");
+            let n = c
+                .tensors
+                .get(&key)
+                .map(|(s, _)| s.iter().product::<usize>())
+                .unwrap_or(0);
+            let data = c.take(&key, &[n])?;
+            if len > ring.cap || pos >= ring.cap || data.len() != len * stride {
+                return Err(c.err(format!("{name} contents do not fit the replay size")));
+            }
+            ring.data = data;
+            ring.len = len;
+            ring.pos = pos;
         }
-        self.replay.data = data;
-        self.replay.len = len;
-        self.replay.pos = pos;
+        self.best = match c.meta.get("best").cloned() {
+            None | Some(Value::Null) => None,
+            Some(v) => {
+                let (score, episode) = v
+                    .as_array()
+                    .and_then(|a| Some((a.first()?.as_f64()?, a.get(1)?.as_u64()? as usize)))
+                    .ok_or_else(|| c.err("best is malformed"))?;
+                let (_, current) = self.current_policy()?;
+                let mut best = Vec::with_capacity(current.len());
+                for t in current {
+                    let data = c.take(&format!("best.{}", t.name), &t.shape)?;
+                    best.push(PolicyTensors { data, ..t });
+                }
+                Some((score, episode, best))
+            }
+        };
         self.episode = c.u64("episode")? as usize;
         self.updates = c.u64("updates")?;
         self.epochs = c.u64("epochs")?;

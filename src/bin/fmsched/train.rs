@@ -118,6 +118,31 @@ pub struct TrainArgs {
     /// Episodes between checkpoints [default: 1].
     #[arg(long)]
     pub checkpoint_every: Option<u64>,
+    /// Demonstrator rule for the first episodes, or none [default: fcfs-backlog].
+    #[arg(long)]
+    pub demo: Option<String>,
+    /// Episodes driven by the demonstrator [default: 10].
+    #[arg(long)]
+    pub demo_episodes: Option<u64>,
+    /// Fraction of each minibatch from the demonstrations [default: 0.25].
+    #[arg(long)]
+    pub demo_frac: Option<f64>,
+    /// Weight of the imitation term, 0 = off [default: 1].
+    #[arg(long)]
+    pub bc_weight: Option<f64>,
+    /// Episodes between validations of the greedy policy, 0 = never
+    /// (the policy file is then the last policy) [default: 1].
+    #[arg(long)]
+    pub select_every: Option<u64>,
+    /// Validation episodes [default: 40].
+    #[arg(long)]
+    pub select_episodes: Option<u64>,
+    /// Mean epochs an exploratory wait is held, 0 = single waits [default: 0].
+    #[arg(long)]
+    pub wait_hold: Option<f64>,
+    /// First validation seed [default: 500000].
+    #[arg(long)]
+    pub select_seed: Option<u64>,
 }
 
 impl TrainArgs {
@@ -125,6 +150,9 @@ impl TrainArgs {
         let mut v: Vec<(&'static str, Value)> = Vec::new();
         if let Some(b) = self.allow_idle {
             v.push(("no_idle", Value::from(!b)));
+        }
+        if let Some(d) = &self.demo {
+            v.push(("demo", Value::from(d.clone())));
         }
         if let Some(h) = &self.hidden {
             v.push(("hidden", Value::from(h.clone())));
@@ -137,6 +165,10 @@ impl TrainArgs {
             ("warmup", self.warmup),
             ("eps_episodes", self.eps_episodes),
             ("checkpoint_every", self.checkpoint_every),
+            ("demo_episodes", self.demo_episodes),
+            ("select_every", self.select_every),
+            ("select_episodes", self.select_episodes),
+            ("select_seed", self.select_seed),
         ];
         for (k, x) in u {
             if let Some(x) = x {
@@ -156,6 +188,9 @@ impl TrainArgs {
             ("shaping", self.shaping),
             ("grad_clip", self.grad_clip),
             ("actor_reg", self.actor_reg),
+            ("demo_frac", self.demo_frac),
+            ("bc_weight", self.bc_weight),
+            ("wait_hold", self.wait_hold),
         ];
         for (k, x) in f {
             if let Some(x) = x {
@@ -230,14 +265,17 @@ pub fn run(args: TrainArgs) -> Result<()> {
             first = false;
         }
         bar.set_position(r.episode as u64);
+        let val = r
+            .validation
+            .map_or(String::new(), |v| format!("  validation {v:.4}"));
         bar.set_message(format!(
-            "reward {:.0}  satisfaction {:.3}  {:.0} updates/s",
+            "reward {:.0}  satisfaction {:.3}{val}  {:.0} updates/s",
             r.reward, r.satisfaction, r.updates_per_s
         ));
         if args.no_progress {
             eprintln!(
-                "episode {}/{}: reward {:.1}, satisfaction {:.4}, produced {:?}, {} updates ({:.0}/s), {:.1} s",
-                r.episode, r.episodes, r.reward, r.satisfaction, r.produced, r.updates, r.updates_per_s, r.wall_s
+                "episode {}/{}: reward {:.1}, satisfaction {:.4}{}, produced {:?}, {} updates ({:.0}/s), {:.1} s",
+                r.episode, r.episodes, r.reward, r.satisfaction, val.replace("  ", ", "), r.produced, r.updates, r.updates_per_s, r.wall_s
             );
         }
         !stop.load(Ordering::SeqCst)
@@ -271,6 +309,12 @@ pub fn run(args: TrainArgs) -> Result<()> {
                 s.curve_csv.display(),
                 s.curve_png.display()
             ));
+            if let Some((e, v)) = s.selected {
+                text.push_str(&format!(
+                    "policy selected after episode {e}: mean satisfaction {v:.4} on the {} validation shifts from seed {}\n",
+                    opts.hyper.select_episodes, opts.hyper.select_seed
+                ));
+            }
             crate::emit(&text)
         }
         Err(Error::Cancelled) => {
