@@ -117,11 +117,11 @@ pub(crate) fn pick(
     masked_argmax(&z, |i| mask[i])
 }
 
-/// The scaled reward and `1 - done` as `[n, 1]` tensors.
-pub(crate) fn reward_notdone(b: &Batch, scale: f64) -> CResult<(Tensor, Tensor)> {
+/// The scaled (n-step) reward and the bootstrap discount as `[n, 1]` tensors:
+/// the critic's target is `r + discount * Q'(next)`.
+pub(crate) fn reward_discount(b: &Batch, scale: f64) -> CResult<(Tensor, Tensor)> {
     let r: Vec<f32> = b.reward.iter().map(|&r| r * scale as f32).collect();
-    let nd: Vec<f32> = b.done.iter().map(|&d| 1.0 - d).collect();
-    Ok((t2(&r, b.n, 1)?, t2(&nd, b.n, 1)?))
+    Ok((t2(&r, b.n, 1)?, t2(&b.discount, b.n, 1)?))
 }
 
 /// A scalar tensor's value.

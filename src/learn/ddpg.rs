@@ -7,7 +7,7 @@
 //! the critic.
 
 use super::agent::{
-    imitating, imitation_ce, mask_neg, masked_argmax_rows, pick, q_term, reward_notdone, scalar,
+    imitating, imitation_ce, mask_neg, masked_argmax_rows, pick, q_term, reward_discount, scalar,
     t2, wait_hinge, Dims, Learner, Losses, Shape,
 };
 use super::hyper::HyperParams;
@@ -103,7 +103,7 @@ impl Learner for Ddpg {
         let n = b.n;
         let (x, obs) = self.x(n, &b.s, &b.obs, &b.d)?;
         let (nx, _) = self.x(n, &b.next_s, &b.next_obs, &b.next_d)?;
-        let (r, notdone) = reward_notdone(b, self.h.reward_scale)?;
+        let (r, disc) = reward_discount(b, self.h.reward_scale)?;
         let none = Tensor::zeros((n, 1), candle_core::DType::F32, &candle_core::Device::Cpu)?;
         let mut nparts = vec![nx];
         for idx in self.target_actions(b)? {
@@ -116,9 +116,7 @@ impl Learner for Ddpg {
         }
         let xa = Tensor::cat(&parts, 1)?;
         let q_next = self.target_critic.forward(&nxa, &none)?.detach();
-        let y = r
-            .add(&q_next.mul(&notdone)?.affine(self.h.gamma, 0.0)?)?
-            .detach();
+        let y = r.add(&q_next.mul(&disc)?)?.detach();
         let q = self.critic.forward(&xa, &none)?;
         let loss = q.sub(&y)?.sqr()?.mean_all()?;
         let mut losses = Losses {

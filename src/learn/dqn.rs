@@ -6,7 +6,7 @@
 //! Every sampled epoch contributes one row per robot.
 
 use super::agent::{
-    imitating, imitation_margin, mask_neg, masked_argmax_rows, pick, reward_notdone, scalar, t2,
+    imitating, imitation_margin, mask_neg, masked_argmax_rows, pick, reward_discount, scalar, t2,
     wait_hinge, Dims, Learner, Losses, Shape,
 };
 
@@ -92,9 +92,9 @@ impl Learner for Dqn {
         let n = b.n;
         let x = self.rows(n, &b.obs)?;
         let nx = self.rows(n, &b.next_obs)?;
-        let (r, notdone) = reward_notdone(b, self.h.reward_scale)?;
+        let (r, disc) = reward_discount(b, self.h.reward_scale)?;
         let r = Tensor::cat(&vec![r; dm.k], 0)?;
-        let notdone = Tensor::cat(&vec![notdone; dm.k], 0)?;
+        let disc = Tensor::cat(&vec![disc; dm.k], 0)?;
         let best: Vec<usize> = self.target_actions(b)?.concat();
         let q_next = self
             .target
@@ -102,9 +102,7 @@ impl Learner for Dqn {
             .mul(&one_hot(&best, dm.a)?)?
             .sum_keepdim(1)?
             .detach();
-        let y = r
-            .add(&q_next.mul(&notdone)?.affine(self.h.gamma, 0.0)?)?
-            .detach();
+        let y = r.add(&q_next.mul(&disc)?)?.detach();
         let acts: Vec<usize> = b.act.concat();
         let q_all = self.net.forward(&x)?;
         let q = q_all.mul(&one_hot(&acts, dm.a)?)?.sum_keepdim(1)?;

@@ -97,6 +97,10 @@ pub struct HyperParams {
     /// since a single wait rarely shows what holding a robot back is worth.
     /// 0 = single waits.
     pub wait_hold: f64,
+    /// Steps of the critics' returns (n-step targets
+    /// `sum_{t<n} gamma^t r_t + gamma^n Q'`, as D4PG and Rainbow use), cut at
+    /// the end of the shift. 1 = the one-step target.
+    pub n_step: usize,
     /// First validation seed. Training episodes draw their seeds from
     /// SplitMix64 and never meet this range.
     pub select_seed: u64,
@@ -134,12 +138,13 @@ impl Default for HyperParams {
             select_episodes: 40,
             select_seed: 500_000,
             wait_hold: 0.0,
+            n_step: 1,
         }
     }
 }
 
 /// Every key [`HyperParams::set`] accepts.
-pub const KEYS: [&str; 29] = [
+pub const KEYS: [&str; 30] = [
     "hidden",
     "demand_hidden",
     "gamma",
@@ -169,6 +174,7 @@ pub const KEYS: [&str; 29] = [
     "select_episodes",
     "select_seed",
     "wait_hold",
+    "n_step",
 ];
 
 fn bad(name: &str, message: impl Into<String>) -> Error {
@@ -252,6 +258,7 @@ impl HyperParams {
             "demo_frac" => self.demo_frac = as_f64(label, v)?,
             "bc_weight" => self.bc_weight = as_f64(label, v)?,
             "wait_hold" => self.wait_hold = as_f64(label, v)?,
+            "n_step" => self.n_step = as_usize(label, v)?,
             "select_every" => self.select_every = as_usize(label, v)?,
             "select_episodes" => self.select_episodes = as_usize(label, v)?,
             "select_seed" => {
@@ -359,10 +366,19 @@ impl HyperParams {
                 return Err(bad(&f(k), "must be at least 1"));
             }
         }
-        if self.replay < self.batch + 1 {
+        if self.n_step == 0 || self.n_step > 1000 {
+            return Err(bad(
+                &f("n_step"),
+                format!("{} is outside 1..=1000", self.n_step),
+            ));
+        }
+        if self.replay < self.batch + self.n_step {
             return Err(bad(
                 &f("replay"),
-                format!("{} must exceed the batch size {}", self.replay, self.batch),
+                format!(
+                    "{} must be at least the batch size {} plus n_step {}",
+                    self.replay, self.batch, self.n_step
+                ),
             ));
         }
         Ok(())

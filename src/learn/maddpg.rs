@@ -15,7 +15,7 @@
 //! only the actor's optimizer steps.
 
 use super::agent::{
-    imitating, imitation_ce, mask_neg, masked_argmax_rows, pick, q_term, reward_notdone, scalar,
+    imitating, imitation_ce, mask_neg, masked_argmax_rows, pick, q_term, reward_discount, scalar,
     t2, wait_hinge, Dims, Learner, Losses, Shape,
 };
 use super::hyper::HyperParams;
@@ -153,7 +153,7 @@ impl Learner for Maddpg {
         let n = b.n;
         let (x, d) = self.x(n, &b.s, &b.obs, &b.d)?;
         let (nx, nd) = self.x(n, &b.next_s, &b.next_obs, &b.next_d)?;
-        let (r, notdone) = reward_notdone(b, self.h.reward_scale)?;
+        let (r, disc) = reward_discount(b, self.h.reward_scale)?;
         let acts: Vec<Tensor> = b
             .act
             .iter()
@@ -174,9 +174,7 @@ impl Learner for Maddpg {
         for k in 0..dm.k {
             // Critic.
             let q_next = self.target_critics[k].forward(&nxa, &nd)?.detach();
-            let y = r
-                .add(&q_next.mul(&notdone)?.affine(self.h.gamma, 0.0)?)?
-                .detach();
+            let y = r.add(&q_next.mul(&disc)?)?.detach();
             let q = self.critics[k].forward(&xa, &d)?;
             let loss = q.sub(&y)?.sqr()?.mean_all()?;
             losses.critic += scalar(&loss)? / dm.k as f32;

@@ -65,8 +65,13 @@ pub(crate) struct Batch {
     pub(crate) act: Vec<Vec<usize>>,
     /// Per robot, `n` flags: 1 where the action is a demonstration to imitate.
     pub(crate) demo: Vec<Vec<f32>>,
+    /// The `n`-step discounted reward sum from the row on (see
+    /// [`Replay::n_step`]); a one-step reward when `n_step = 1`.
     pub(crate) reward: Vec<f32>,
+    /// 1 when the shift ended within the `n` steps.
     pub(crate) done: Vec<f32>,
+    /// The factor on the bootstrap value: `gamma^n`, or 0 when the shift ended.
+    pub(crate) discount: Vec<f32>,
     pub(crate) next_s: Vec<f32>,
     pub(crate) next_d: Vec<f32>,
     pub(crate) next_obs: Vec<Vec<f32>>,
@@ -83,22 +88,32 @@ pub(crate) struct Replay {
     pub(crate) len: usize,
     /// Where the next record goes.
     pub(crate) pos: usize,
+    /// Steps of the returns a sampled row carries: its next state is the
+    /// record `n_step` on (or the one after the end of its shift).
+    pub(crate) n_step: usize,
+    /// Discount per step of those returns.
+    pub(crate) gamma: f32,
 }
 
 impl Replay {
-    pub(crate) fn new(lay: Layout, cap: usize) -> Replay {
+    /// A ring of `cap` records whose rows carry `n_step`-step returns
+    /// discounted by `gamma`.
+    pub(crate) fn new(lay: Layout, cap: usize, n_step: usize, gamma: f64) -> Replay {
         Replay {
             lay,
             cap,
             data: Vec::new(),
             len: 0,
             pos: 0,
+            n_step: n_step.max(1),
+            gamma: gamma as f32,
         }
     }
 
-    /// Records that can be sampled (all but the newest).
+    /// Records that can be sampled: all but the newest `n_step`, whose
+    /// successors do not exist yet.
     pub(crate) fn sampleable(&self) -> usize {
-        self.len.saturating_sub(1)
+        self.len.saturating_sub(self.n_step)
     }
 
     /// Store one epoch. `obs` is `k * o`, `mask` `k * a`, `act` and `demo` `k`.
@@ -167,6 +182,7 @@ impl Replay {
             demo: vec![Vec::with_capacity(n); l.k],
             reward: Vec::with_capacity(n),
             done: Vec::with_capacity(n),
+            discount: Vec::with_capacity(n),
             next_s: Vec::with_capacity(n * l.s),
             next_d: Vec::with_capacity(n * l.d),
             next_obs: vec![Vec::with_capacity(n * l.o); l.k],
@@ -174,7 +190,18 @@ impl Replay {
         };
         for &i in idx {
             let row = &self.data[i * st..(i + 1) * st];
-            let j = (i + 1) % self.cap;
+            // The n-step return, stopping at the end of the shift.
+            let (mut ret, mut disc, mut ended, mut j) = (0.0f32, 1.0f32, false, i);
+            for _ in 0..self.n_step {
+                let r = &self.data[j * st..(j + 1) * st];
+                ret += disc * r[l.off_r()];
+                disc *= self.gamma;
+                j = (j + 1) % self.cap;
+                if r[l.off_r() + 1] > 0.5 {
+                    ended = true;
+                    break;
+                }
+            }
             let next = &self.data[j * st..(j + 1) * st];
             b.s.extend_from_slice(&row[..l.s]);
             b.d.extend_from_slice(&row[l.off_d()..l.off_d() + l.d]);
@@ -191,8 +218,9 @@ impl Replay {
                 b.act[k].push(row[l.off_act() + k] as usize);
                 b.demo[k].push(row[l.off_demo() + k]);
             }
-            b.reward.push(row[l.off_r()]);
-            b.done.push(row[l.off_r() + 1]);
+            b.reward.push(ret);
+            b.done.push(ended as u8 as f32);
+            b.discount.push(if ended { 0.0 } else { disc });
         }
         b
     }
@@ -206,6 +234,7 @@ impl Batch {
         self.d.extend(other.d);
         self.reward.extend(other.reward);
         self.done.extend(other.done);
+        self.discount.extend(other.discount);
         self.next_s.extend(other.next_s);
         self.next_d.extend(other.next_d);
         let per_robot = [
@@ -230,6 +259,34 @@ impl Batch {
 mod tests {
     use super::*;
     use rand::SeedableRng;
+
+    #[test]
+    fn n_step_returns_stop_at_the_end_of_a_shift() {
+        let mut r = Replay::new(lay(), 20, 3, 0.5);
+        // Rewards 1, 2, 4, 8, ...; record 4 ends its shift.
+        for i in 0..10 {
+            let x = (1u32 << i) as f32;
+            let mask = [true; 8];
+            r.push(
+                &[i as f32; 2],
+                &[0.0],
+                &[0.0; 6],
+                &mask,
+                &[0, 0],
+                &[false; 2],
+                x,
+                i == 4,
+            );
+        }
+        assert_eq!(r.sampleable(), 7);
+        let b = r.gather(&[0, 2, 3, 5]);
+        // 1 + 0.5 * 2 + 0.25 * 4, bootstrapped from record 3.
+        assert_eq!((b.reward[0], b.discount[0], b.next_s[0]), (3.0, 0.125, 3.0));
+        // 4 + 0.5 * 8 + 0.25 * 16: ends at record 4, no bootstrap.
+        assert_eq!((b.reward[1], b.discount[1], b.done[1]), (12.0, 0.0, 1.0));
+        assert_eq!((b.reward[2], b.discount[2]), (16.0, 0.0));
+        assert_eq!((b.reward[3], b.next_s[3 * 2]), (32.0 + 32.0 + 32.0, 8.0));
+    }
 
     fn lay() -> Layout {
         Layout {
@@ -257,7 +314,7 @@ mod tests {
 
     #[test]
     fn next_is_the_successor_and_the_newest_is_never_sampled() {
-        let mut r = Replay::new(lay(), 5);
+        let mut r = Replay::new(lay(), 5, 1, 0.5);
         for i in 0..8 {
             push(&mut r, i as f32, i == 3);
         }
@@ -270,6 +327,7 @@ mod tests {
             assert!((3.0..7.0).contains(&x), "sampled {x}");
             assert_eq!(b.next_s[0], x + 1.0);
             assert_eq!(b.done[0], (x == 3.0) as u8 as f32);
+            assert_eq!(b.discount[0], if x == 3.0 { 0.0 } else { 0.5 });
             assert_eq!(b.act[1][0], 3);
             assert_eq!(b.mask[1], vec![0.0, 0.0, 0.0, 1.0]);
             assert_eq!(b.demo[0][0], (x == 4.0) as u8 as f32);

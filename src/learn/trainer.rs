@@ -147,8 +147,8 @@ impl Trainer {
             dims,
             seed,
             learner,
-            replay: Replay::new(lay, h.replay),
-            demos: Replay::new(lay, h.replay),
+            replay: Replay::new(lay, h.replay, h.n_step, h.gamma),
+            demos: Replay::new(lay, h.replay, h.n_step, h.gamma),
             demo_rule: h.demo_rule().map(Rule::new),
             best: None,
             rng_explore: stream(seed, STREAM_EXPLORE),
@@ -465,7 +465,7 @@ impl Trainer {
             "demo": h.demo, "demo_episodes": h.demo_episodes, "demo_frac": h.demo_frac,
             "bc_weight": h.bc_weight, "select_every": h.select_every,
             "select_episodes": h.select_episodes, "select_seed": h.select_seed.to_string(),
-            "wait_hold": h.wait_hold,
+            "wait_hold": h.wait_hold, "n_step": h.n_step,
         })
     }
 

@@ -140,6 +140,9 @@ pub struct TrainArgs {
     /// Mean epochs an exploratory wait is held, 0 = single waits [default: 0].
     #[arg(long)]
     pub wait_hold: Option<f64>,
+    /// Steps of the critics' n-step returns [default: 1].
+    #[arg(long)]
+    pub n_step: Option<u64>,
     /// First validation seed [default: 500000].
     #[arg(long)]
     pub select_seed: Option<u64>,
@@ -169,6 +172,7 @@ impl TrainArgs {
             ("select_every", self.select_every),
             ("select_episodes", self.select_episodes),
             ("select_seed", self.select_seed),
+            ("n_step", self.n_step),
         ];
         for (k, x) in u {
             if let Some(x) = x {
