@@ -1,7 +1,7 @@
 //! `fmsched compare`: several policies on the same seeds (common random
 //! numbers), with paired differences against the first.
 
-use crate::simulate::{counts, pm, resolve_policy, run_batch, MAX_EPISODES};
+use crate::simulate::{counts, pm, resolve_policy, run_batch, RunArgs, MAX_EPISODES};
 use fmsched::eval::{self, Stat, Summary};
 use fmsched::{config, EpisodeMetrics, Result};
 use serde_json::{json, Value};
@@ -26,18 +26,8 @@ pub struct CompareArgs {
     #[arg(long, short = 'n', default_value_t = 100,
           value_parser = clap::value_parser!(u64).range(1..=MAX_EPISODES))]
     pub episodes: u64,
-    /// Seed of the first episode.
-    #[arg(long, short, default_value_t = 1)]
-    pub seed: u64,
-    /// Worker threads [default: the available cores].
-    #[arg(long, short = 't', value_parser = clap::value_parser!(u64).range(1..=4096))]
-    pub threads: Option<u64>,
-    /// Print one JSON object on stdout instead of the table.
-    #[arg(long)]
-    pub json: bool,
-    /// Never show the progress bar.
-    #[arg(long)]
-    pub no_progress: bool,
+    #[command(flatten)]
+    pub run: RunArgs,
 }
 
 fn total_satisfied(m: &EpisodeMetrics) -> f64 {
@@ -60,23 +50,24 @@ pub fn run(args: CompareArgs) -> Result<()> {
         .iter()
         .map(|n| resolve_policy(n, &line))
         .collect::<Result<Vec<_>>>()?;
-    let (episodes, threads) = counts(args.episodes, args.threads)?;
+    let (episodes, threads) = counts(args.episodes, args.run.threads)?;
     let mut runs = Vec::with_capacity(choices.len());
     for c in &choices {
         runs.push(run_batch(
             &line,
             c,
             episodes,
-            args.seed,
+            args.run.seed,
             threads,
-            !args.no_progress,
+            !args.run.no_progress,
         )?);
     }
     let summaries: Vec<Summary> = names
         .iter()
         .zip(&runs)
         .map(|(n, b)| {
-            Summary::new(&line, n, args.seed, &b.metrics).with_timing(b.wall_s, b.threads, b.times)
+            Summary::new(&line, n, args.run.seed, &b.metrics)
+                .with_timing(b.wall_s, b.threads, b.times)
         })
         .collect();
     let mut paired: Vec<Vec<Stat>> = Vec::new();
@@ -89,7 +80,7 @@ pub fn run(args: CompareArgs) -> Result<()> {
         );
     }
 
-    if args.json {
+    if args.run.json {
         let diffs: Vec<Value> = names
             .iter()
             .zip(&paired)
@@ -108,7 +99,7 @@ pub fn run(args: CompareArgs) -> Result<()> {
             "line": line.name,
             "line_file": args.line.display().to_string(),
             "episodes": episodes,
-            "seed": args.seed,
+            "seed": args.run.seed,
             "reference": names[0],
             "ci": "95% half-width, Student t: t(0.975, n-1) * sd / sqrt(n)",
             "policies": summaries,
@@ -123,8 +114,8 @@ pub fn run(args: CompareArgs) -> Result<()> {
         "line {}, {} episodes per policy (seeds {}..={}), same seeds for every policy",
         line.name,
         episodes,
-        args.seed,
-        args.seed.wrapping_add(episodes as u64 - 1)
+        args.run.seed,
+        args.run.seed.wrapping_add(episodes as u64 - 1)
     );
     let _ = writeln!(
         o,

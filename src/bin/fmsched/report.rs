@@ -4,7 +4,7 @@
 //! all lines the mean attainment and the paired difference against the
 //! first policy.
 
-use crate::simulate::{counts, known_rules, resolve_policy, run_batch, MAX_EPISODES};
+use crate::simulate::{counts, known_rules, resolve_policy, run_batch, RunArgs, MAX_EPISODES};
 use fmsched::eval::{Stat, Summary};
 use fmsched::{config, Error, Result, RuleKind};
 use serde_json::json;
@@ -32,18 +32,9 @@ pub struct ReportArgs {
     #[arg(long, short = 'n', default_value_t = 30,
           value_parser = clap::value_parser!(u64).range(1..=MAX_EPISODES))]
     pub episodes: u64,
-    /// Seed of the first episode on every line.
-    #[arg(long, short, default_value_t = 1)]
-    pub seed: u64,
-    /// Worker threads [default: the available cores].
-    #[arg(long, short = 't', value_parser = clap::value_parser!(u64).range(1..=4096))]
-    pub threads: Option<u64>,
-    /// Print one JSON object on stdout instead of the Markdown table.
-    #[arg(long)]
-    pub json: bool,
-    /// Never show the progress bar.
-    #[arg(long)]
-    pub no_progress: bool,
+    // --seed is the seed of the first episode on every line.
+    #[command(flatten)]
+    pub run: RunArgs,
 }
 
 fn io(path: &Path, e: std::io::Error) -> Error {
@@ -107,7 +98,7 @@ pub(crate) fn policy_names(given: &[String]) -> Result<Vec<String>> {
 pub fn run(args: ReportArgs) -> Result<()> {
     let files = line_files(&args.lines)?;
     let names = policy_names(&args.policies)?;
-    let (episodes, threads) = counts(args.episodes, args.threads)?;
+    let (episodes, threads) = counts(args.episodes, args.run.threads)?;
     // Load and check everything before the first episode runs.
     let mut lines = Vec::with_capacity(files.len());
     for f in &files {
@@ -123,13 +114,20 @@ pub fn run(args: ReportArgs) -> Result<()> {
     for (i, (line, choices)) in lines.iter().enumerate() {
         let mut row = Vec::with_capacity(choices.len());
         for (k, c) in choices.iter().enumerate() {
-            let b = run_batch(line, c, episodes, args.seed, threads, !args.no_progress)?;
+            let b = run_batch(
+                line,
+                c,
+                episodes,
+                args.run.seed,
+                threads,
+                !args.run.no_progress,
+            )?;
             row.push(
-                Summary::new(line, &names[k], args.seed, &b.metrics)
+                Summary::new(line, &names[k], args.run.seed, &b.metrics)
                     .with_timing(b.wall_s, b.threads, b.times),
             );
         }
-        if !args.no_progress && std::io::IsTerminal::is_terminal(&std::io::stderr()) {
+        if !args.run.no_progress && std::io::IsTerminal::is_terminal(&std::io::stderr()) {
             eprintln!(
                 "line {}/{} done: {}",
                 i + 1,
@@ -164,7 +162,7 @@ pub fn run(args: ReportArgs) -> Result<()> {
         })
         .collect();
 
-    if args.json {
+    if args.run.json {
         let per_line: Vec<_> = files
             .iter()
             .zip(&summaries)
@@ -174,7 +172,7 @@ pub fn run(args: ReportArgs) -> Result<()> {
             "policies": names,
             "reference": names[0],
             "episodes": episodes,
-            "seed": args.seed,
+            "seed": args.run.seed,
             "ci": "95% half-width, Student t: t(0.975, n-1) * sd / sqrt(n)",
             "lines": per_line,
             "attainment_over_lines": over_lines,
@@ -192,8 +190,8 @@ pub fn run(args: ReportArgs) -> Result<()> {
         files.len(),
         if files.len() == 1 { "" } else { "s" },
         episodes,
-        args.seed,
-        args.seed.wrapping_add(episodes as u64 - 1)
+        args.run.seed,
+        args.run.seed.wrapping_add(episodes as u64 - 1)
     );
     let _ = write!(o, "| line | M | robots | types | demand/h |");
     for n in &names {

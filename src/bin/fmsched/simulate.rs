@@ -35,6 +35,13 @@ pub struct SimulateArgs {
     #[arg(long, short = 'n', default_value_t = 100,
           value_parser = clap::value_parser!(u64).range(1..=MAX_EPISODES))]
     pub episodes: u64,
+    #[command(flatten)]
+    pub run: RunArgs,
+}
+
+/// The arguments `simulate`, `compare` and `report` share.
+#[derive(clap::Args)]
+pub struct RunArgs {
     /// Seed of the first episode.
     #[arg(long, short, default_value_t = 1)]
     pub seed: u64,
@@ -206,7 +213,7 @@ pub(crate) fn run_batch(
 pub fn run(args: SimulateArgs) -> Result<()> {
     let line = Arc::new(config::load_line(&args.line)?);
     let choice = resolve_policy(&args.policy, &line)?;
-    let (episodes, threads) = counts(args.episodes, args.threads)?;
+    let (episodes, threads) = counts(args.episodes, args.run.threads)?;
     let Batch {
         metrics,
         times,
@@ -216,12 +223,12 @@ pub fn run(args: SimulateArgs) -> Result<()> {
         &line,
         &choice,
         episodes,
-        args.seed,
+        args.run.seed,
         threads,
-        !args.no_progress,
+        !args.run.no_progress,
     )?;
-    let summary =
-        Summary::new(&line, &args.policy, args.seed, &metrics).with_timing(wall_s, threads, times);
+    let summary = Summary::new(&line, &args.policy, args.run.seed, &metrics)
+        .with_timing(wall_s, threads, times);
     if summary.bound_failures > 0 {
         eprintln!(
             "warning: the upper-bound LP failed in {} of {} episodes; bound and attainment are \
@@ -229,7 +236,7 @@ pub fn run(args: SimulateArgs) -> Result<()> {
             summary.bound_failures, summary.episodes
         );
     }
-    if args.json {
+    if args.run.json {
         crate::emit(&(json(&summary, &args.line) + "\n"))
     } else {
         crate::emit(&table(&summary, &line, times))
