@@ -90,9 +90,9 @@ pub struct HyperParams {
     /// Validation episodes (seeds `select_seed ..`): the policy file is the
     /// policy of the best mean satisfaction over them.
     pub select_episodes: usize,
-    /// Mean length, in decision epochs, of an exploratory wait: when
-    /// exploration makes a robot wait (idling allowed), it keeps waiting at
-    /// its next `1 + Geometric` epochs with this mean, as temporally
+    /// Mean length, in decisions, of an exploratory wait: when exploration
+    /// makes a robot wait (idling allowed), it also waits at its next
+    /// `Geometric` decisions that offer it a task (mean `wait_hold`), as temporally
     /// extended epsilon-greedy does (Dabney, Ostrovski and Barreto 2021),
     /// since a single wait rarely shows what holding a robot back is worth.
     /// 0 = single waits.

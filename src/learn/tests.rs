@@ -306,10 +306,12 @@ fn imitation_pulls_every_actor_to_the_demonstrator() {
 #[test]
 fn the_policy_file_holds_the_best_validated_actors() {
     let line = short_case();
+    // Validation seeds that wrap around u64::MAX.
+    let first = u64::MAX - 1;
     let h = HyperParams {
         select_every: 1,
         select_episodes: 3,
-        select_seed: 42,
+        select_seed: first,
         ..small()
     };
     let mut t = Trainer::new(&line, Algo::Maddpg, ObsLayout::Extended, &h, 6).unwrap();
@@ -323,13 +325,14 @@ fn the_policy_file_holds_the_best_validated_actors() {
     assert_eq!(t.selected(), Some((first_best, best)));
     let (meta, tensors) = t.policy().unwrap();
     assert_eq!(meta.extra["selected_episode"], first_best.to_string());
+    assert_eq!(meta.extra["validation_seeds"], format!("{first}..1"));
     // The file's actors score exactly the recorded validation.
     let bytes = policy_bytes(&meta, &tensors).unwrap();
     let ms = crate::eval::run_episodes(
         &line,
         || NeuralPolicy::from_bytes(&bytes, "test"),
         3,
-        42,
+        first,
         1,
         &|| {},
     )

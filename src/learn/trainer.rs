@@ -420,7 +420,9 @@ impl Trainer {
                     format!(
                         "{}..{}",
                         self.h.select_seed,
-                        self.h.select_seed + self.h.select_episodes as u64
+                        self.h
+                            .select_seed
+                            .wrapping_add(self.h.select_episodes as u64)
                     ),
                 );
                 Ok((meta, best.clone()))
