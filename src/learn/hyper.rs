@@ -318,7 +318,10 @@ impl HyperParams {
                     "unknown rule {:?}; known: none, {}",
                     self.demo,
                     crate::policy::rules::RuleKind::ALL
+                        .iter()
+                        .filter(|k| **k != crate::policy::rules::RuleKind::Random)
                         .map(|k| k.name())
+                        .collect::<Vec<_>>()
                         .join(", ")
                 ),
             ));
