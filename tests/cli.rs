@@ -498,3 +498,46 @@ fn report_covers_every_line_and_policy() {
     assert_eq!(o.status.code(), Some(2));
     assert!(stderr(&o).contains("no *.yaml"), "{}", stderr(&o));
 }
+
+#[test]
+fn the_rollout_planner_runs_from_the_cli_and_is_deterministic() {
+    // One hour of the case study keeps the planner quick in a debug build.
+    let dir = scratch("rollout");
+    let text = std::fs::read_to_string(CASE)
+        .unwrap()
+        .replace("horizon_h: 8", "horizon_h: 1");
+    assert!(text.contains("horizon_h: 1"));
+    let line = write(&dir, "short.yaml", &text);
+    let run = |threads: &str| {
+        let o = fmsched(&[
+            "simulate",
+            &line,
+            "--policy",
+            "rollout",
+            "-n",
+            "2",
+            "--seed",
+            "5",
+            "--json",
+            "--threads",
+            threads,
+        ]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let mut v: Value = serde_json::from_str(&stdout(&o)).unwrap();
+        assert_eq!(v["policy"], "rollout");
+        let obj = v.as_object_mut().unwrap();
+        for k in [
+            "wall_s",
+            "decisions_per_s",
+            "sim_decisions_per_s",
+            "times",
+            "threads",
+        ] {
+            obj.remove(k);
+        }
+        v
+    };
+    let one = run("1");
+    assert!(num(&one, "satisfaction") > 0.0);
+    assert_eq!(one, run("2"));
+}

@@ -307,3 +307,58 @@ fn queries_and_act_or_wait_do_not_change_the_episode() {
         }
     }
 }
+
+/// Run `sim` to the end of its episode under fcfs-backlog, checking the
+/// invariants after every event.
+fn finish(sim: &mut Sim) -> EpisodeMetrics {
+    let mut rule = Rule::new(RuleKind::FcfsBacklog);
+    let mut mask = vec![false; sim.line().n_actions()];
+    while !sim.done() {
+        for k in 0..sim.pending().len() {
+            let r = sim.pending()[k] as usize;
+            sim.action_mask(r, &mut mask);
+            let a = rule.decide(sim, r, &mask);
+            sim.act(r, a).unwrap();
+        }
+        sim.advance();
+        sim.check_invariants().unwrap();
+    }
+    sim.metrics_without_bound()
+}
+
+#[test]
+fn a_clone_replays_the_future_and_a_resampled_clone_draws_a_new_one() {
+    for line in lines() {
+        let mut sim = Sim::new(line.clone(), 31);
+        let mut rule = Rule::new(RuleKind::FcfsBacklog);
+        let mut mask = vec![false; line.n_actions()];
+        // A third of the shift in.
+        while !sim.done() && sim.time_s() < line.horizon_s / 3.0 {
+            for k in 0..sim.pending().len() {
+                let r = sim.pending()[k] as usize;
+                sim.action_mask(r, &mut mask);
+                let a = rule.decide(&sim, r, &mask);
+                sim.act(r, a).unwrap();
+            }
+            sim.advance();
+        }
+        let (mut same, mut new_a, mut new_b, mut other) =
+            (sim.clone(), sim.clone(), sim.clone(), sim.clone());
+        new_a.resample_future(9);
+        new_b.resample_future(9);
+        other.resample_future(10);
+        let orig = finish(&mut sim);
+        assert_eq!(json(&finish(&mut same)), json(&orig), "{}", line.name);
+        let a = finish(&mut new_a);
+        assert_eq!(json(&a), json(&finish(&mut new_b)), "{}", line.name);
+        let o = finish(&mut other);
+        // The past is kept; the future differs (downtimes or orders).
+        assert_ne!(json(&a), json(&orig), "{}", line.name);
+        assert_ne!(json(&a), json(&o), "{}", line.name);
+        for m in [&a, &o] {
+            for (x, y) in m.demand.iter().zip(&orig.demand) {
+                assert!(*x >= 0.0 && (*y > 0.0) == (*x > 0.0), "{}", line.name);
+            }
+        }
+    }
+}

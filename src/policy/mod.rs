@@ -1,8 +1,10 @@
 //! Policies: anything that picks an action for a robot at a decision epoch.
 //! [`rules`] holds the dispatching rules; [`neural`] the trained actors'
-//! plain-Rust forward pass (no candle).
+//! plain-Rust forward pass (no candle); [`rollout`] a lookahead planner over
+//! a rule, the learners' demonstrator.
 
 pub mod neural;
+pub mod rollout;
 pub mod rules;
 
 use crate::sim::Sim;

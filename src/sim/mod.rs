@@ -315,6 +315,33 @@ impl Sim {
         self.open_epoch();
     }
 
+    /// Replace every future random draw of the episode (failures, repairs,
+    /// orders) with draws from `seed`'s streams: the residual up or down time
+    /// of every machine and the time to the next order are drawn afresh.
+    /// They are exponential, so memoryless: given the past the new future has
+    /// the episode's own distribution, and a lookahead from a clone that
+    /// called this does not know the episode's real future. Deterministic
+    /// demand has no random future and is left as it is.
+    pub fn resample_future(&mut self, seed: u64) {
+        let line = self.line.clone();
+        for j in 0..line.n_machines() {
+            self.fail_rng[j] = Stream::new(seed, rng::machine_stream(j));
+            let mc = &line.machines[j];
+            self.toggle_at[j] = if self.ms[j].up == 1 {
+                match mc.mtbf_s {
+                    Some(mtbf) => self.t + self.fail_rng[j].exponential(mtbf),
+                    None => INF,
+                }
+            } else {
+                self.t + self.fail_rng[j].exponential(mc.mttr_s)
+            };
+        }
+        self.demand_rng = Stream::new(seed, rng::DEMAND_STREAM);
+        if line.demand.process == DemandProcess::Poisson {
+            self.schedule_order();
+        }
+    }
+
     fn schedule_order(&mut self) {
         let mean = 3600.0 / self.line.demand.rate_per_h;
         self.next_order = self.t + self.demand_rng.exponential(mean);

@@ -18,7 +18,7 @@ the same failures and orders; the differences are paired per episode and their 9
 pub struct CompareArgs {
     /// The line file (YAML).
     pub line: PathBuf,
-    /// Comma-separated policies: rules or *.safetensors files; the first is
+    /// Comma-separated policies: rules, rollout, or *.safetensors files; the first is
     /// the reference [default: every rule, fcfs-backlog first].
     #[arg(long, short, value_delimiter = ',')]
     pub policies: Vec<String>,

@@ -24,7 +24,7 @@ pub struct ReportArgs {
     /// Line files, or directories whose *.yaml files are taken (sorted by name).
     #[arg(required = true)]
     pub lines: Vec<PathBuf>,
-    /// Comma-separated policies (rules, or *.safetensors files that fit every
+    /// Comma-separated policies (rules, rollout, or *.safetensors files that fit every
     /// line); the first is the reference [default: every rule, fcfs-backlog first].
     #[arg(long, short, value_delimiter = ',')]
     pub policies: Vec<String>,

@@ -28,7 +28,8 @@ pub struct SimulateArgs {
     /// The line file (YAML).
     pub line: PathBuf,
     /// A dispatching rule (random, fcfs-backlog, nearest, ow-priority,
-    /// min-outgoing-space) or a trained policy file (*.safetensors).
+    /// min-outgoing-space), the lookahead planner `rollout` (slow: about
+    /// 0.2 s of CPU per 8-hour shift), or a trained policy file (*.safetensors).
     #[arg(long, short)]
     pub policy: String,
     /// Number of episodes (shifts).
@@ -60,6 +61,8 @@ pub struct RunArgs {
 pub(crate) enum Choice {
     Rule(RuleKind),
     Neural(NeuralPolicy),
+    /// The lookahead planner (`fmsched::policy::rollout`), with its defaults.
+    Rollout,
 }
 
 pub(crate) fn known_rules() -> String {
@@ -74,14 +77,17 @@ pub(crate) fn resolve_policy(spec: &str, line: &Line) -> Result<Choice> {
     if let Some(kind) = RuleKind::from_name(spec) {
         return Ok(Choice::Rule(kind));
     }
+    if spec == "rollout" {
+        return Ok(Choice::Rollout);
+    }
     let path = Path::new(spec);
     let looks_like_file = spec.ends_with(".safetensors") || path.is_file();
     if !looks_like_file {
         return Err(Error::InvalidArgument {
             name: "--policy".into(),
             message: format!(
-                "unknown policy {spec:?}: not a rule (known rules: {}) and not a policy file \
-                 (*.safetensors)",
+                "unknown policy {spec:?}: not a rule (known rules: {}), not the rollout \
+                 planner (rollout) and not a policy file (*.safetensors)",
                 known_rules()
             ),
         });
@@ -198,6 +204,14 @@ pub(crate) fn run_batch(
         Choice::Neural(policy) => {
             eval::run_episodes_timed(line, || Ok(policy.clone()), episodes, seed, threads, &tick)
         }
+        Choice::Rollout => eval::run_episodes_timed(
+            line,
+            || Ok(fmsched::policy::rollout::Rollout::default()),
+            episodes,
+            seed,
+            threads,
+            &tick,
+        ),
     };
     let wall_s = t0.elapsed().as_secs_f64();
     progress.finish();
