@@ -40,6 +40,8 @@ reward: {{ppl: 1.0, delay: [1, 1], surfeit: [0, 0]}}\n{training}",
 
 fn hyper() -> HyperParams {
     HyperParams {
+        demo: "fcfs-backlog".into(),
+        demo_episodes: 10,
         hidden: vec![32, 32],
         demand_hidden: 16,
         batch: 64,
@@ -124,6 +126,36 @@ fn same_seed_gives_the_same_policy_bytes() {
         assert_eq!(policy_bytes(&a), policy_bytes(&b), "{}", algo.name());
         assert_ne!(policy_bytes(&a), policy_bytes(&c), "{}", algo.name());
     }
+    // The default demonstrator, the rollout planner, is deterministic too,
+    // and a run resumed between its demonstration episodes ends the same.
+    let mut o = opts(Algo::ModifiedMaddpg, 2, 5);
+    o.hyper.demo = "rollout".into();
+    let (a, b, r) = (dir("roll-a"), dir("roll-b"), dir("roll-r"));
+    run(&line, &o, &a);
+    run(&line, &o, &b);
+    run(
+        &line,
+        &TrainOptions {
+            episodes: 1,
+            ..o.clone()
+        },
+        &r,
+    );
+    run(
+        &line,
+        &TrainOptions {
+            resume: true,
+            ..o.clone()
+        },
+        &r,
+    );
+    assert_eq!(policy_bytes(&a), policy_bytes(&b));
+    assert_eq!(policy_bytes(&a), policy_bytes(&r));
+    let mut f = o.clone();
+    f.hyper.demo = "fcfs-backlog".into();
+    let c = dir("roll-c");
+    run(&line, &f, &c);
+    assert_ne!(policy_bytes(&a), policy_bytes(&c));
 }
 
 #[test]

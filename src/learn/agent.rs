@@ -158,7 +158,7 @@ pub(crate) fn wait_hinge(
 
 /// Whether the imitation term is on: a demonstrator and a positive weight.
 pub(crate) fn imitating(h: &super::hyper::HyperParams) -> bool {
-    h.bc_weight > 0.0 && h.demo_rule().is_some()
+    h.bc_weight > 0.0 && h.demo != "none"
 }
 
 /// The actor's Q term, `-mean(Q)`; while imitating divided by `mean |Q|`

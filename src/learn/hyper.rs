@@ -69,10 +69,11 @@ pub struct HyperParams {
     pub actor_reg: f64,
     /// Episodes between checkpoints (the last episode is always saved).
     pub checkpoint_every: usize,
-    /// Demonstrator: the dispatching rule whose decisions drive the first
-    /// `demo_episodes` episodes and are kept in a demonstration store of
-    /// their own ("learning from demonstrations", as DDPGfD and DQfD do).
-    /// `none` turns demonstrations off.
+    /// Demonstrator whose decisions drive the first `demo_episodes`
+    /// episodes and are kept in a demonstration store of their own
+    /// ("learning from demonstrations", as DDPGfD and DQfD do): `rollout`,
+    /// the lookahead planner over fcfs-backlog (`policy::rollout`), or a
+    /// dispatching rule's name. `none` turns demonstrations off.
     pub demo: String,
     /// Episodes whose behaviour is the demonstrator (with the epsilon
     /// exploration of their episode on top).
@@ -130,8 +131,8 @@ impl Default for HyperParams {
             grad_clip: 1.0,
             actor_reg: 1e-3,
             checkpoint_every: 1,
-            demo: "fcfs-backlog".to_string(),
-            demo_episodes: 10,
+            demo: "rollout".to_string(),
+            demo_episodes: 80,
             demo_frac: 0.25,
             bc_weight: 1.0,
             select_every: 1,
@@ -311,11 +312,14 @@ impl HyperParams {
         unit("eps_start", self.eps_start, false)?;
         unit("eps_end", self.eps_end, false)?;
         unit("demo_frac", self.demo_frac, false)?;
-        if self.demo != "none" && crate::policy::rules::RuleKind::from_name(&self.demo).is_none() {
+        if self.demo != "none"
+            && self.demo != "rollout"
+            && crate::policy::rules::RuleKind::from_name(&self.demo).is_none()
+        {
             return Err(bad(
                 &f("demo"),
                 format!(
-                    "unknown rule {:?}; known: none, {}",
+                    "unknown demonstrator {:?}; known: none, rollout, {}",
                     self.demo,
                     crate::policy::rules::RuleKind::ALL
                         .iter()
@@ -387,9 +391,14 @@ impl HyperParams {
         Ok(())
     }
 
-    /// The demonstrator, if any.
-    pub fn demo_rule(&self) -> Option<crate::policy::rules::RuleKind> {
+    /// The demonstrator, if any: the rollout planner or a rule.
+    pub fn demonstrator(&self) -> Option<Box<dyn crate::policy::Policy + Send>> {
+        if self.demo == "rollout" {
+            return Some(Box::new(crate::policy::rollout::Rollout::default()));
+        }
         crate::policy::rules::RuleKind::from_name(&self.demo)
+            .filter(|k| *k != crate::policy::rules::RuleKind::Random)
+            .map(|k| Box::new(crate::policy::rules::Rule::new(k)) as Box<_>)
     }
 
     /// Epsilon at 0-based episode `e`.

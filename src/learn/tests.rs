@@ -22,6 +22,8 @@ fn short_case() -> Arc<Line> {
 
 fn small() -> HyperParams {
     HyperParams {
+        // The rule is fast in a debug build; the planner has a test of its own.
+        demo: "fcfs-backlog".into(),
         hidden: vec![32, 32],
         demand_hidden: 16,
         batch: 32,

@@ -18,7 +18,6 @@ use crate::line::Line;
 use crate::policy::neural::{
     policy_bytes, write_policy, ActorKind, NeuralPolicy, PolicyMeta, PolicyTensors,
 };
-use crate::policy::rules::Rule;
 use crate::policy::Policy;
 use crate::sim::Sim;
 use rand::{Rng, SeedableRng};
@@ -74,7 +73,7 @@ pub(crate) struct Trainer {
     /// The demonstrator's records (see `HyperParams::demo`), never
     /// overwritten by the learner's own.
     pub(crate) demos: Replay,
-    demo_rule: Option<Rule>,
+    demo_rule: Option<Box<dyn Policy + Send>>,
     /// The policy of the best validation so far: (mean satisfaction, the
     /// episode after which it was validated, its actor tensors).
     best: Option<(f64, usize, Vec<PolicyTensors>)>,
@@ -149,7 +148,7 @@ impl Trainer {
             learner,
             replay: Replay::new(lay, h.replay, h.n_step, h.gamma),
             demos: Replay::new(lay, h.replay, h.n_step, h.gamma),
-            demo_rule: h.demo_rule().map(Rule::new),
+            demo_rule: h.demonstrator(),
             best: None,
             rng_explore: stream(seed, STREAM_EXPLORE),
             rng_sample: stream(seed, STREAM_SAMPLE),
