@@ -197,16 +197,8 @@ fn reset_after_an_episode_equals_a_fresh_sim() {
         run_episode(&mut sim, &mut rule, 5, &mut Vec::new()).unwrap();
         // Half an episode more with another seed, then reset mid-shift.
         sim.reset(6);
+        run_until(&mut sim, &mut rule, line.horizon_s / 2.0, false);
         let mut mask = vec![false; line.n_actions()];
-        while sim.time_s() < line.horizon_s / 2.0 {
-            for k in 0..sim.pending().len() {
-                let r = sim.pending()[k] as usize;
-                sim.action_mask(r, &mut mask);
-                let a = rule.decide(&sim, r, &mask);
-                sim.act(r, a).unwrap();
-            }
-            sim.advance();
-        }
         for seed in [7u64, 5] {
             sim.reset(seed);
             let fresh = Sim::new(line.clone(), seed);
@@ -308,12 +300,11 @@ fn queries_and_act_or_wait_do_not_change_the_episode() {
     }
 }
 
-/// Run `sim` to the end of its episode under fcfs-backlog, checking the
-/// invariants after every event.
-fn finish(sim: &mut Sim) -> EpisodeMetrics {
-    let mut rule = Rule::new(RuleKind::FcfsBacklog);
+/// Run `sim` under `rule` until `until_s` or the end of the shift,
+/// checking the invariants after every epoch when `check`.
+fn run_until(sim: &mut Sim, rule: &mut Rule, until_s: f64, check: bool) {
     let mut mask = vec![false; sim.line().n_actions()];
-    while !sim.done() {
+    while !sim.done() && sim.time_s() < until_s {
         for k in 0..sim.pending().len() {
             let r = sim.pending()[k] as usize;
             sim.action_mask(r, &mut mask);
@@ -321,8 +312,21 @@ fn finish(sim: &mut Sim) -> EpisodeMetrics {
             sim.act(r, a).unwrap();
         }
         sim.advance();
-        sim.check_invariants().unwrap();
+        if check {
+            sim.check_invariants().unwrap();
+        }
     }
+}
+
+/// Run `sim` to the end of its episode under fcfs-backlog, checking the
+/// invariants after every epoch.
+fn finish(sim: &mut Sim) -> EpisodeMetrics {
+    run_until(
+        sim,
+        &mut Rule::new(RuleKind::FcfsBacklog),
+        f64::INFINITY,
+        true,
+    );
     sim.metrics_without_bound()
 }
 
@@ -330,18 +334,14 @@ fn finish(sim: &mut Sim) -> EpisodeMetrics {
 fn a_clone_replays_the_future_and_a_resampled_clone_draws_a_new_one() {
     for line in lines() {
         let mut sim = Sim::new(line.clone(), 31);
-        let mut rule = Rule::new(RuleKind::FcfsBacklog);
-        let mut mask = vec![false; line.n_actions()];
         // A third of the shift in.
-        while !sim.done() && sim.time_s() < line.horizon_s / 3.0 {
-            for k in 0..sim.pending().len() {
-                let r = sim.pending()[k] as usize;
-                sim.action_mask(r, &mut mask);
-                let a = rule.decide(&sim, r, &mask);
-                sim.act(r, a).unwrap();
-            }
-            sim.advance();
-        }
+        let third = line.horizon_s / 3.0;
+        run_until(
+            &mut sim,
+            &mut Rule::new(RuleKind::FcfsBacklog),
+            third,
+            false,
+        );
         let (mut same, mut new_a, mut new_b, mut other) =
             (sim.clone(), sim.clone(), sim.clone(), sim.clone());
         new_a.resample_future(9);

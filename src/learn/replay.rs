@@ -156,6 +156,19 @@ impl Replay {
         self.len = (self.len + 1).min(self.cap);
     }
 
+    /// Store a copy of `other`'s newest record (same layout).
+    pub(crate) fn push_newest_of(&mut self, other: &Replay) {
+        let st = self.lay.stride();
+        let newest = (other.pos + other.cap - 1) % other.cap;
+        if self.data.len() < (self.pos + 1) * st {
+            self.data.resize((self.pos + 1) * st, 0.0);
+        }
+        self.data[self.pos * st..(self.pos + 1) * st]
+            .copy_from_slice(&other.data[newest * st..(newest + 1) * st]);
+        self.pos = (self.pos + 1) % self.cap;
+        self.len = (self.len + 1).min(self.cap);
+    }
+
     /// `n` records drawn uniformly (with replacement) from `rng`.
     pub(crate) fn sample(&self, n: usize, rng: &mut ChaCha8Rng) -> Batch {
         let m = self.sampleable();
@@ -333,6 +346,11 @@ mod tests {
             assert_eq!(b.demo[0][0], (x == 4.0) as u8 as f32);
             assert_eq!(b.demo[1][0], 0.0);
         }
+        let mut copy = Replay::new(lay(), 3, 1, 0.5);
+        copy.push_newest_of(&r);
+        copy.push_newest_of(&r);
+        assert_eq!(copy.len, 2);
+        assert_eq!(copy.gather(&[0]).reward, vec![7.0]);
         // Position 4 holds record 4; positions 0 and 1 records 5 and 6.
         let mut two = r.gather(&[4]);
         two.extend(r.gather(&[0, 1]));

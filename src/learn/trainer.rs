@@ -294,16 +294,7 @@ impl Trainer {
                 step.done,
             );
             if demo_ep {
-                self.demos.push(
-                    &s,
-                    &d,
-                    &obs_rec,
-                    &mask_rec,
-                    &act,
-                    &demo_flags,
-                    r as f32,
-                    step.done,
-                );
+                self.demos.push_newest_of(&self.replay);
             }
             self.epochs += 1;
             if self.replay.sampleable() >= self.h.warmup.max(self.h.batch)
