@@ -173,6 +173,21 @@ pub(crate) fn q_term(qa: &Tensor, normalise: bool) -> CResult<Tensor> {
     q.affine(1.0 / scale as f64, 0.0)
 }
 
+/// `weight` times the mean of the per-row losses `[n, 1]` over the rows whose
+/// flag is 1; `None` (and `per_row` is not computed) when no row is flagged.
+fn flagged_mean(
+    flags: &[f32],
+    weight: f64,
+    per_row: impl FnOnce() -> CResult<Tensor>,
+) -> CResult<Option<Tensor>> {
+    let n_demo: f32 = flags.iter().sum();
+    if n_demo < 0.5 {
+        return Ok(None);
+    }
+    let l = per_row()?.mul(&t2(flags, flags.len(), 1)?)?;
+    Ok(Some(l.sum_all()?.affine(weight / n_demo as f64, 0.0)?))
+}
+
 /// Imitation of the demonstrated actions: the cross-entropy of the masked
 /// logits `out [n, a]` at the stored actions, averaged over the rows whose
 /// flag is 1 and multiplied by `weight`. `None` when no row is flagged.
@@ -183,18 +198,15 @@ pub(crate) fn imitation_ce(
     flags: &[f32],
     weight: f64,
 ) -> CResult<Option<Tensor>> {
-    let n_demo: f32 = flags.iter().sum();
-    if n_demo < 0.5 {
-        return Ok(None);
-    }
-    let n = act.len();
-    let a = out.dim(1)?;
-    let z = out.add(mneg)?;
-    let m = z.max_keepdim(1)?.detach();
-    let lse = z.broadcast_sub(&m)?.exp()?.sum_keepdim(1)?.log()?.add(&m)?;
-    let picked = z.mul(&super::nets::one_hot(act, a)?)?.sum_keepdim(1)?;
-    let nll = lse.sub(&picked)?.mul(&t2(flags, n, 1)?)?;
-    Ok(Some(nll.sum_all()?.affine(weight / n_demo as f64, 0.0)?))
+    flagged_mean(flags, weight, || {
+        let z = out.add(mneg)?;
+        let m = z.max_keepdim(1)?.detach();
+        let lse = z.broadcast_sub(&m)?.exp()?.sum_keepdim(1)?.log()?.add(&m)?;
+        let picked = z
+            .mul(&super::nets::one_hot(act, out.dim(1)?)?)?
+            .sum_keepdim(1)?;
+        lse.sub(&picked)
+    })
 }
 
 /// DQfD's large-margin loss on the demonstrated rows of `q [n, a]`:
@@ -208,18 +220,14 @@ pub(crate) fn imitation_margin(
     margin: f32,
     weight: f64,
 ) -> CResult<Option<Tensor>> {
-    let n_demo: f32 = flags.iter().sum();
-    if n_demo < 0.5 {
-        return Ok(None);
-    }
-    let n = act.len();
-    let a = q.dim(1)?;
-    let mut l = vec![margin; n * a];
-    for (r, &x) in act.iter().enumerate() {
-        l[r * a + x] = 0.0;
-    }
-    let best = q.add(mneg)?.add(&t2(&l, n, a)?)?.max_keepdim(1)?;
-    let qe = q.mul(&super::nets::one_hot(act, a)?)?.sum_keepdim(1)?;
-    let j = best.sub(&qe)?.mul(&t2(flags, n, 1)?)?;
-    Ok(Some(j.sum_all()?.affine(weight / n_demo as f64, 0.0)?))
+    flagged_mean(flags, weight, || {
+        let (n, a) = (act.len(), q.dim(1)?);
+        let mut l = vec![margin; n * a];
+        for (r, &x) in act.iter().enumerate() {
+            l[r * a + x] = 0.0;
+        }
+        let best = q.add(mneg)?.add(&t2(&l, n, a)?)?.max_keepdim(1)?;
+        let qe = q.mul(&super::nets::one_hot(act, a)?)?.sum_keepdim(1)?;
+        best.sub(&qe)
+    })
 }
