@@ -52,6 +52,8 @@ impl Owned {
             buffer_free: &self.buffer_free,
             robot_machine: &self.robot_machine,
             robot_busy: &self.robot_busy,
+            robot_dest: &[],
+            robot_free_at: &[],
             demand: &self.demand,
             produced: &self.produced,
         }

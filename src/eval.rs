@@ -14,15 +14,16 @@
 
 use crate::error::Result;
 use crate::line::Line;
-use crate::policy::Policy;
+use crate::policy::{Epoch, Policy};
 use crate::sim::{EpisodeMetrics, Sim};
 use serde::Serialize;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Arc;
 use std::time::Instant;
 
-/// Run one episode of `sim` (reset to `seed`) under `policy`; strict: an
-/// infeasible action from the policy is an error.
+/// Run one episode of `sim` (reset to `seed`) under `policy`, which decides
+/// each epoch jointly ([`Policy::decide_epoch`]); strict: an infeasible
+/// action from the policy is an error.
 pub fn run_episode(
     sim: &mut Sim,
     policy: &mut dyn Policy,
@@ -33,12 +34,7 @@ pub fn run_episode(
     policy.reset(seed);
     mask.resize(sim.line().n_actions(), false);
     while !sim.done() {
-        for k in 0..sim.pending().len() {
-            let r = sim.pending()[k] as usize;
-            sim.action_mask(r, mask);
-            let a = policy.decide(sim, r, mask);
-            sim.act(r, a)?;
-        }
+        policy.decide_epoch(&mut Epoch::strict(sim, mask))?;
         sim.advance();
     }
     Ok(())

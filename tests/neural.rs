@@ -687,6 +687,8 @@ impl OwnedState {
             buffer_free: &self.buffer_free,
             robot_machine: &self.robot_machine,
             robot_busy: &self.robot_busy,
+            robot_dest: &[],
+            robot_free_at: &[],
             demand: &self.demand,
             produced: &self.produced,
         }

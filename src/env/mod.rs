@@ -10,4 +10,4 @@ pub use action::{action_mask, infeasibility, machine_mask_row, Action};
 pub use obs::{
     demand_input, demand_len, global_state, observe, reward, scaled_backlog, state_len, ObsLayout,
 };
-pub use plant::{MachineState, PlantState};
+pub use plant::{MachineState, PlantBuf, PlantState};

@@ -34,6 +34,14 @@ pub struct PlantState<'a> {
     pub robot_machine: &'a [u32],
     /// Per robot: 1 while it carries out a task.
     pub robot_busy: &'a [u8],
+    /// Per robot: the machine of its current task (a busy robot), or the one
+    /// it stands at (an idle robot). Empty when the caller does not report
+    /// it: busy robots are then taken to stay where `robot_machine` says.
+    pub robot_dest: &'a [u32],
+    /// Per robot: when its current task is expected to end, seconds on the
+    /// clock of `time_s` (an idle robot: any value at or before `time_s`).
+    /// Empty when not reported: busy robots are then taken to be free now.
+    pub robot_free_at: &'a [f64],
     /// Cumulative demand per type in this shift.
     pub demand: &'a [f64],
     /// Cumulative production per type in this shift.
@@ -65,6 +73,12 @@ impl PlantState<'_> {
         len("buffer_free", self.buffer_free.len(), nb)?;
         len("robot_machine", self.robot_machine.len(), n)?;
         len("robot_busy", self.robot_busy.len(), n)?;
+        if !self.robot_dest.is_empty() {
+            len("robot_dest", self.robot_dest.len(), n)?;
+        }
+        if !self.robot_free_at.is_empty() {
+            len("robot_free_at", self.robot_free_at.len(), n)?;
+        }
         len("demand", self.demand.len(), l)?;
         len("produced", self.produced.len(), l)?;
         if !self.time_s.is_finite() || self.time_s < 0.0 {
@@ -127,6 +141,18 @@ impl PlantState<'_> {
                     format!("{} is not a machine index below {m}", self.robot_machine[r]),
                 ));
             }
+            if self.robot_dest.get(r).is_some_and(|&d| d as usize >= m) {
+                return Err(Error::arg(
+                    format!("state.robot_dest[{r}]"),
+                    format!("{} is not a machine index below {m}", self.robot_dest[r]),
+                ));
+            }
+            if self.robot_free_at.get(r).is_some_and(|t| !t.is_finite()) {
+                return Err(Error::arg(
+                    format!("state.robot_free_at[{r}]"),
+                    format!("must be finite, got {}", self.robot_free_at[r]),
+                ));
+            }
             if self.robot_busy[r] > 1 {
                 return Err(Error::arg(
                     format!("state.robot_busy[{r}]"),
@@ -145,6 +171,26 @@ impl PlantState<'_> {
             }
         }
         Ok(())
+    }
+
+    /// Where robot `r` will stand when it is free (its task's machine).
+    #[inline]
+    pub fn robot_destination(&self, r: usize) -> usize {
+        self.robot_dest
+            .get(r)
+            .copied()
+            .unwrap_or(self.robot_machine[r]) as usize
+    }
+
+    /// Seconds until robot `r` is free (0 for an idle robot or when not reported).
+    #[inline]
+    pub fn robot_free_in(&self, r: usize) -> f64 {
+        if self.robot_busy[r] == 0 {
+            return 0.0;
+        }
+        self.robot_free_at
+            .get(r)
+            .map_or(0.0, |&t| (t - self.time_s).max(0.0))
     }
 
     /// Machine `j` is ready: up, no robot assigned, empty or finished.
@@ -203,4 +249,115 @@ impl PlantState<'_> {
             (0..line.n_products()).any(|l| self.can_load(line, j, l))
         }
     }
+}
+
+/// An owned plant state that assignments can be made on: what a joint
+/// decision over a reported state needs, since every robot after the first
+/// must see the reservations of the robots before it.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct PlantBuf {
+    pub time_s: f64,
+    pub machines: Vec<MachineState>,
+    pub buffer_parts: Vec<u32>,
+    pub buffer_free: Vec<u32>,
+    pub robot_machine: Vec<u32>,
+    pub robot_busy: Vec<u8>,
+    pub robot_dest: Vec<u32>,
+    pub robot_free_at: Vec<f64>,
+    pub demand: Vec<f64>,
+    pub produced: Vec<f64>,
+}
+
+impl PlantBuf {
+    /// Make this a copy of `state`, reusing memory. Arrays `state` does not
+    /// report (`robot_dest`, `robot_free_at`) are filled in: every robot at
+    /// its `robot_machine`, free now; an idle robot's `robot_free_at` is
+    /// `time_s`, a busy one's never earlier.
+    pub fn copy_from(&mut self, state: &PlantState<'_>) {
+        self.time_s = state.time_s;
+        set(&mut self.machines, state.machines);
+        set(&mut self.buffer_parts, state.buffer_parts);
+        set(&mut self.buffer_free, state.buffer_free);
+        set(&mut self.robot_machine, state.robot_machine);
+        set(&mut self.robot_busy, state.robot_busy);
+        set(&mut self.demand, state.demand);
+        set(&mut self.produced, state.produced);
+        let n = state.robot_machine.len();
+        self.robot_dest.clear();
+        self.robot_free_at.clear();
+        for r in 0..n {
+            self.robot_dest.push(state.robot_destination(r) as u32);
+            let free_at = match state.robot_free_at.get(r) {
+                Some(&t) if state.robot_busy[r] == 1 => t.max(state.time_s),
+                _ => state.time_s,
+            };
+            self.robot_free_at.push(free_at);
+        }
+    }
+
+    /// The state as a [`PlantState`].
+    pub fn view(&self) -> PlantState<'_> {
+        PlantState {
+            time_s: self.time_s,
+            machines: &self.machines,
+            buffer_parts: &self.buffer_parts,
+            buffer_free: &self.buffer_free,
+            robot_machine: &self.robot_machine,
+            robot_busy: &self.robot_busy,
+            robot_dest: &self.robot_dest,
+            robot_free_at: &self.robot_free_at,
+            demand: &self.demand,
+            produced: &self.produced,
+        }
+    }
+
+    /// Apply `robot`'s assignment of `action` as the simulator does at
+    /// decision time (spec 3): the machine is assigned, the destination slot
+    /// of a finished part and the part to load are reserved, the robot is
+    /// busy; a robot already at an up machine starts at once, so a load
+    /// takes its part out of the buffer (its slot frees up) and the machine
+    /// holds it. The action must be feasible (see
+    /// [`infeasibility`](super::infeasibility)); wait changes nothing.
+    pub fn assign(&mut self, line: &Line, robot: usize, action: super::Action) {
+        let super::Action::Task { machine: j, load } = action else {
+            return;
+        };
+        let n_l = line.n_products();
+        let ms = self.machines[j];
+        let finished = ms.finished == 1;
+        if finished {
+            if let Dest::Buffer(b) = line.dest(ms.product as usize, j) {
+                self.buffer_free[b] -= 1;
+            }
+        }
+        if let (Some(l), true) = (load, j > 0) {
+            self.buffer_parts[(j - 1) * n_l + l] -= 1;
+        }
+        let from = self.robot_machine[robot] as usize;
+        let dist = from.abs_diff(j) as f64 * line.travel_s;
+        let mc = &line.machines[j];
+        self.robot_busy[robot] = 1;
+        self.robot_dest[robot] = j as u32;
+        self.robot_free_at[robot] = self.time_s
+            + dist
+            + if finished { mc.unload_s } else { 0.0 }
+            + if load.is_some() { mc.load_s } else { 0.0 };
+        self.machines[j].assigned = 1;
+        if dist == 0.0 && !finished {
+            if let Some(l) = load {
+                // The load starts now: the part leaves the buffer.
+                if j > 0 {
+                    self.buffer_free[j - 1] += 1;
+                }
+                self.machines[j].product = l as i32;
+                self.machines[j].finished = 0;
+            }
+        }
+    }
+}
+
+/// Make `v` a copy of `src`, reusing its allocation.
+fn set<T: Clone>(v: &mut Vec<T>, src: &[T]) {
+    v.clear();
+    v.extend_from_slice(src);
 }

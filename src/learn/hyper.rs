@@ -49,10 +49,13 @@ pub struct HyperParams {
     /// exactly as the simulator's reward does. The PPL term is a difference
     /// and is charged as it is in either case.
     pub reward_rate_s: f64,
-    /// A pending robot with a feasible task may not wait during training
-    /// (every dispatching rule behaves so); the actor is also taught to keep
-    /// its wait output below the best task there, so that the policy file's
-    /// masked argmax does the same. `false` lets the learner idle robots.
+    /// The last pending robot of an epoch (in robot order) with a feasible
+    /// task may not wait during training: no robot after it could take the
+    /// task it leaves (every rule behaves so). The actor is also taught to
+    /// keep its wait output below the best task there, so that the policy
+    /// file's masked argmax does the same. Robots before it may wait, leaving
+    /// a task to a robot better placed (as the workcenter-initiated rules
+    /// and the planner do). `false` lets every robot idle.
     pub no_idle: bool,
     /// Weight `kappa` of the potential-based shaping term
     /// `gamma * Phi(s') - Phi(s)` added to the learner's reward (Ng, Harada
@@ -72,8 +75,9 @@ pub struct HyperParams {
     /// Demonstrator whose decisions drive the first `demo_episodes`
     /// episodes and are kept in a demonstration store of their own
     /// ("learning from demonstrations", as DDPGfD and DQfD do): `rollout`,
-    /// the lookahead planner over fcfs-backlog (`policy::rollout`), or a
-    /// dispatching rule's name. `none` turns demonstrations off.
+    /// the lookahead planner over the line's best rule (`policy::rollout`),
+    /// `rollout:RULE` over a named rule, or a dispatching rule's name.
+    /// `none` turns demonstrations off.
     pub demo: String,
     /// Episodes whose behaviour is the demonstrator (with the epsilon
     /// exploration of their episode on top).
@@ -312,14 +316,21 @@ impl HyperParams {
         unit("eps_start", self.eps_start, false)?;
         unit("eps_end", self.eps_end, false)?;
         unit("demo_frac", self.demo_frac, false)?;
+        let rule_ok = |name: &str| {
+            crate::policy::rules::RuleKind::from_name(name)
+                .is_some_and(|k| k != crate::policy::rules::RuleKind::Random)
+        };
+        let planner_base = self.demo.strip_prefix("rollout:");
         if self.demo != "none"
             && self.demo != "rollout"
-            && crate::policy::rules::RuleKind::from_name(&self.demo).is_none()
+            && self.demo != "random"
+            && !planner_base.is_some_and(rule_ok)
+            && !rule_ok(&self.demo)
         {
             return Err(bad(
                 &f("demo"),
                 format!(
-                    "unknown demonstrator {:?}; known: none, rollout, {}",
+                    "unknown demonstrator {:?}; known: none, rollout (over the line's best rule), rollout:RULE, or a rule: {}",
                     self.demo,
                     crate::policy::rules::RuleKind::ALL
                         .iter()
@@ -391,10 +402,26 @@ impl HyperParams {
         Ok(())
     }
 
-    /// The demonstrator, if any: the rollout planner or a rule.
-    pub fn demonstrator(&self) -> Option<Box<dyn crate::policy::Policy + Send>> {
+    /// The demonstrator on `line`, if any: the rollout planner (over the
+    /// line's best rule, or the one named after `rollout:`) or a rule.
+    pub fn demonstrator(
+        &self,
+        line: &std::sync::Arc<crate::line::Line>,
+    ) -> Option<Box<dyn crate::policy::Policy + Send>> {
+        use crate::policy::rollout::{Rollout, DEFAULT_FUTURES, DEFAULT_HORIZON_S};
         if self.demo == "rollout" {
-            return Some(Box::new(crate::policy::rollout::Rollout::default()));
+            return Some(Box::new(Rollout::for_line(line)));
+        }
+        if let Some(base) = self
+            .demo
+            .strip_prefix("rollout:")
+            .and_then(crate::policy::rules::RuleKind::from_name)
+        {
+            return Some(Box::new(Rollout::new(
+                base,
+                DEFAULT_HORIZON_S,
+                DEFAULT_FUTURES,
+            )));
         }
         crate::policy::rules::RuleKind::from_name(&self.demo)
             .filter(|k| *k != crate::policy::rules::RuleKind::Random)

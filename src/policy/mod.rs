@@ -1,23 +1,56 @@
-//! Policies: anything that picks an action for a robot at a decision epoch.
+//! Policies: anything that assigns tasks to the robots at a decision epoch.
 //! [`rules`] holds the dispatching rules; [`neural`] the trained actors'
 //! plain-Rust forward pass (no candle); [`rollout`] a lookahead planner over
 //! a rule, the learners' demonstrator.
+//!
+//! # The decision protocol
+//!
+//! At an epoch every idle robot with a feasible task is *pending*
+//! ([`Sim::pending`]). A policy answers for all of them at once through
+//! [`Policy::decide_epoch`]: it assigns pending robots one at a time, in any
+//! order it likes, each assignment checked against the state the earlier
+//! ones left (the reservations of spec 3 are made at once), and the robots
+//! it leaves unassigned wait. The joint assignment is what
+//! [`Sim::epoch_actions`] holds afterwards. Vehicle-initiated rules and the
+//! trained actors assign in robot order, each robot seeing what the robots
+//! before it were given; workcenter-initiated rules pick a machine first and
+//! then the robot to send (`docs/model.md`).
+//!
+//! [`Policy::decide`] is the per-robot form: the action of one robot given the
+//! state the robots before it (in robot order) left. For policies that assign
+//! in robot order the two forms agree by construction; for the
+//! workcenter-initiated rules `decide` is the robot's entry in the joint
+//! assignment of the state it is given ([`decide_from_epoch`]), or a wait
+//! where that entry is feasible only after an assignment the rule made
+//! before it (the tests check both).
 
 pub mod neural;
 pub mod rollout;
 pub mod rules;
 
+use crate::error::Result;
 use crate::sim::Sim;
 
-/// A scheduling policy. It sees the simulator (plant state, ready times, the
-/// line) and the robot's mask, and returns an action index the mask allows.
+/// A scheduling policy.
 pub trait Policy {
     /// A short name for reports.
     fn name(&self) -> String;
     /// Called at the start of every episode with its seed.
     fn reset(&mut self, _seed: u64) {}
-    /// The action for `robot` now. `mask` is the simulator's mask for it.
+    /// The action for `robot` now, with the robots before it in robot order
+    /// already assigned. `mask` is the simulator's mask for it.
     fn decide(&mut self, sim: &Sim, robot: usize, mask: &[bool]) -> usize;
+    /// Assign the epoch's pending robots through `epoch`. The default asks
+    /// [`decide`](Policy::decide) for each pending robot in robot order.
+    fn decide_epoch(&mut self, epoch: &mut Epoch<'_>) -> Result<()> {
+        for k in 0..epoch.sim().pending().len() {
+            let r = epoch.sim().pending()[k] as usize;
+            let (sim, mask) = epoch.view(r);
+            let a = self.decide(sim, r, mask);
+            epoch.assign(r, a)?;
+        }
+        Ok(())
+    }
 }
 
 impl<P: Policy + ?Sized> Policy for Box<P> {
@@ -29,5 +62,93 @@ impl<P: Policy + ?Sized> Policy for Box<P> {
     }
     fn decide(&mut self, sim: &Sim, robot: usize, mask: &[bool]) -> usize {
         (**self).decide(sim, robot, mask)
+    }
+    fn decide_epoch(&mut self, epoch: &mut Epoch<'_>) -> Result<()> {
+        (**self).decide_epoch(epoch)
+    }
+}
+
+/// One decision epoch of a simulator, as a policy sees it: the state, each
+/// robot's mask, and assignments that take effect at once.
+pub struct Epoch<'a> {
+    sim: &'a mut Sim,
+    mask: &'a mut Vec<bool>,
+    strict: bool,
+}
+
+impl<'a> Epoch<'a> {
+    /// The epoch `sim` stands at. Strict: an infeasible assignment is an
+    /// error and changes nothing. `mask` is scratch space.
+    pub fn strict(sim: &'a mut Sim, mask: &'a mut Vec<bool>) -> Epoch<'a> {
+        mask.resize(sim.line().n_actions(), false);
+        Epoch {
+            sim,
+            mask,
+            strict: true,
+        }
+    }
+    /// As [`strict`](Epoch::strict), but an infeasible assignment becomes a
+    /// wait (the training rule).
+    pub fn lenient(sim: &'a mut Sim, mask: &'a mut Vec<bool>) -> Epoch<'a> {
+        let mut e = Epoch::strict(sim, mask);
+        e.strict = false;
+        e
+    }
+    /// The simulator, with the assignments made so far applied.
+    pub fn sim(&self) -> &Sim {
+        self.sim
+    }
+    /// The simulator and `robot`'s mask on it (wait only when the robot is
+    /// not pending or has been assigned).
+    pub fn view(&mut self, robot: usize) -> (&Sim, &[bool]) {
+        self.sim.action_mask(robot, self.mask);
+        (self.sim, self.mask)
+    }
+    /// Whether `robot` is pending and not yet assigned.
+    pub fn awaits(&self, robot: usize) -> bool {
+        self.sim.awaits(robot)
+    }
+    /// Assign `action` to `robot`; returns the action applied (a wait in
+    /// place of an infeasible action when lenient).
+    pub fn assign(&mut self, robot: usize, action: usize) -> Result<usize> {
+        if self.strict {
+            self.sim.act(robot, action).map(|()| action)
+        } else {
+            Ok(self.sim.act_or_wait(robot, action))
+        }
+    }
+}
+
+/// Run `policy`'s joint decision on a copy of `sim` held in `scratch` and
+/// return the action it gives `robot`: the per-robot form of a policy that
+/// decides jointly. When that action is not feasible in `sim` itself (it
+/// relies on an assignment the policy made before it, such as a load that
+/// starts at once and frees a buffer slot), the robot waits. `mask` is
+/// `robot`'s mask in `sim`. `scratch` is reused (no allocation after the
+/// first call).
+pub fn decide_from_epoch<P: Policy + ?Sized>(
+    policy: &mut P,
+    scratch: &mut Option<Box<(Sim, Vec<bool>)>>,
+    sim: &Sim,
+    robot: usize,
+    mask: &[bool],
+) -> usize {
+    let wait = sim.line().n_actions() - 1;
+    let (copy, copy_mask) = match scratch {
+        Some(b) => {
+            b.0.copy_from(sim);
+            &mut **b
+        }
+        None => &mut **scratch.insert(Box::new((sim.clone(), Vec::new()))),
+    };
+    let mut epoch = Epoch::lenient(copy, copy_mask);
+    if policy.decide_epoch(&mut epoch).is_err() {
+        return wait;
+    }
+    let a = copy.epoch_actions()[robot] as usize;
+    if mask.get(a).copied().unwrap_or(false) {
+        a
+    } else {
+        wait
     }
 }

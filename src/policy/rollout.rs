@@ -1,40 +1,64 @@
 //! A lookahead scheduler: the rollout algorithm (Bertsekas, Tsitsiklis and
-//! Wu 1997) on top of `fcfs-backlog`. For each task the asking robot could
-//! take, it copies the simulator, applies the task, lets the rule decide for
-//! the robots still to act in the epoch and for everything after, for
-//! `horizon_s` seconds, and scores the copy by its satisfied units at the end
-//! (`sum_l min(Y_l, D_l)`, minus 0.01 per unit of PPL to break ties). Every
-//! candidate meets the same `futures` sampled futures
-//! ([`Sim::resample_future`]), never the episode's own: the planner does not
-//! know when machines will fail or orders arrive. It takes the best-scoring
-//! task, the rule's own on ties, and never idles a robot that has a task.
+//! Wu 1997) on top of a base dispatching rule (by default the best rule on
+//! the line, [`Rollout::best_base`]). It decides the pending robots of an
+//! epoch in robot order. For each task the robot could take (and waiting,
+//! when waits are allowed), it copies the simulator, applies the task, lets
+//! the base rule decide for the robots still unassigned in the epoch and for
+//! everything after, for `horizon_s` seconds, and scores the copy by its
+//! satisfied units at the end (`sum_l min(Y_l, D_l)`, minus 0.01 per unit
+//! of PPL to break ties). Every candidate meets the same `futures` sampled
+//! futures ([`Sim::resample_future`]), never the episode's own: the planner
+//! does not know when machines will fail or orders arrive. A candidate
+//! replaces the base rule's own choice only when its paired gain over it on
+//! those futures, less `confidence` standard errors, is positive (the best
+//! such candidate wins): a choice made on the noise of a few futures loses
+//! against a strong base rule. Waits the base rule did not choose are off by
+//! default; when allowed, a wait must also win by `wait_margin` satisfied
+//! units (`docs/learning.md` has the measurements behind both defaults).
 //!
 //! It is a planner, not a dispatching rule: it needs the line's model and
-//! about `candidates * futures` simulations of `horizon_s` per decision
-//! (about 160 microseconds on the case study, against about one for an
-//! actor). fmsched uses it as the demonstrator of
-//! the learners (`training.demo: rollout`) and reports it beside the rules.
+//! about `candidates * futures` simulations of `horizon_s` per decision.
+//! fmsched uses it as the demonstrator of the learners
+//! (`training.demo: rollout`) and reports it beside the rules.
 
 use super::rules::{Rule, RuleKind};
-use super::Policy;
+use super::{Epoch, Policy};
+use crate::line::Line;
 use crate::sim::Sim;
+use std::sync::Arc;
 
-/// The rollout planner over `fcfs-backlog`.
+/// The rollout planner over a base rule.
 #[derive(Debug, Clone)]
 pub struct Rollout {
     base: Rule,
     horizon_s: f64,
     futures: u32,
+    waits: bool,
+    wait_margin: f64,
     episode_seed: u64,
     decisions: u64,
     mask: Vec<bool>,
     candidates: Vec<usize>,
+    base_scores: Vec<f64>,
+    confidence: f64,
+    /// The copy each candidate is simulated on (reused, no allocation).
+    work: Option<Box<Sim>>,
 }
 
 /// Look-ahead of the default planner, seconds of simulated time.
 pub const DEFAULT_HORIZON_S: f64 = 900.0;
 /// Sampled futures per decision of the default planner.
 pub const DEFAULT_FUTURES: u32 = 8;
+/// How much (satisfied units, mean over the futures) a wait the base rule
+/// did not choose must beat the best task by, by default.
+pub const DEFAULT_WAIT_MARGIN: f64 = 0.5;
+/// How many standard errors of the paired difference a candidate must
+/// beat the base rule's choice by, by default.
+pub const DEFAULT_CONFIDENCE: f64 = 1.0;
+/// Shifts each rule is run on to find the best base rule of a line.
+pub const BASE_SHIFTS: u64 = 16;
+/// Seed of the first of those shifts (apart from the ranges reports use).
+pub const BASE_SEED: u64 = 700_000;
 
 fn splitmix(mut z: u64) -> u64 {
     z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
@@ -53,61 +77,108 @@ fn satisfied(sim: &Sim) -> f64 {
 }
 
 impl Rollout {
-    /// A planner looking `horizon_s` seconds ahead on `futures` sampled
-    /// futures (at least 1).
-    pub fn new(horizon_s: f64, futures: u32) -> Rollout {
+    /// A planner over `base` looking `horizon_s` seconds ahead on `futures`
+    /// sampled futures (at least 1); it waits only where the base rule does
+    /// (see [`with_waits`](Rollout::with_waits)).
+    pub fn new(base: RuleKind, horizon_s: f64, futures: u32) -> Rollout {
         Rollout {
-            base: Rule::new(RuleKind::FcfsBacklog),
+            base: Rule::new(base),
             horizon_s,
             futures: futures.max(1),
+            waits: false,
+            wait_margin: DEFAULT_WAIT_MARGIN,
             episode_seed: 0,
             decisions: 0,
             mask: Vec::new(),
             candidates: Vec::new(),
+            base_scores: Vec::new(),
+            confidence: DEFAULT_CONFIDENCE,
+            work: None,
         }
+    }
+
+    /// The default planner for `line`: over its best rule, with the default
+    /// look-ahead, futures and wait margin.
+    pub fn for_line(line: &Arc<Line>) -> Rollout {
+        Rollout::new(Rollout::best_base(line), DEFAULT_HORIZON_S, DEFAULT_FUTURES)
+    }
+
+    /// Allow or forbid waits the base rule did not choose, and the margin
+    /// such a wait must win by.
+    pub fn with_waits(mut self, waits: bool, margin: f64) -> Rollout {
+        self.waits = waits;
+        self.wait_margin = margin;
+        self
+    }
+
+    /// How many standard errors of its paired difference (over the
+    /// futures) a candidate must beat the base rule's choice by.
+    pub fn with_confidence(mut self, z: f64) -> Rollout {
+        self.confidence = z;
+        self
+    }
+
+    /// The base rule.
+    pub fn base(&self) -> RuleKind {
+        self.base.kind()
+    }
+
+    /// The rule (random excluded) with the highest mean satisfaction on
+    /// `line` over [`BASE_SHIFTS`] shifts from [`BASE_SEED`] (paired; ties
+    /// to the earlier rule of [`RuleKind::ALL`]). Deterministic.
+    pub fn best_base(line: &Arc<Line>) -> RuleKind {
+        let mut sim = Sim::new(line.clone(), BASE_SEED);
+        let mut mask = Vec::new();
+        let mut best = (f64::NEG_INFINITY, RuleKind::FcfsBacklog);
+        for kind in RuleKind::ALL {
+            if kind == RuleKind::Random {
+                continue;
+            }
+            let mut rule = Rule::new(kind);
+            let mut total = 0.0;
+            for i in 0..BASE_SHIFTS {
+                let seed = BASE_SEED + i;
+                sim.reset(seed);
+                rule.reset(seed);
+                while !sim.done() {
+                    // Rules never propose an infeasible action.
+                    let _ = rule.decide_epoch(&mut Epoch::lenient(&mut sim, &mut mask));
+                    sim.advance();
+                }
+                let demand: f64 = sim.plant_state().demand.iter().sum();
+                total += satisfied(&sim) / demand.max(1.0);
+            }
+            if total > best.0 {
+                best = (total, kind);
+            }
+        }
+        best.1
     }
 
     /// The score of `action` for `robot` on the future seeded `future`.
     fn score(&mut self, sim: &Sim, robot: usize, action: usize, future: u64) -> f64 {
-        let mut c = sim.clone();
+        let c: &mut Sim = match &mut self.work {
+            Some(w) => {
+                w.copy_from(sim);
+                w
+            }
+            None => self.work.insert(Box::new(sim.clone())),
+        };
         c.resample_future(future);
-        self.mask.resize(sim.line().n_actions(), false);
-        let mut rule = self.base.clone();
         if c.act(robot, action).is_err() {
             return f64::NEG_INFINITY;
         }
-        // The robots after `robot` in this epoch decide by the rule.
-        let mut after = false;
-        for k in 0..c.pending().len() {
-            let r = c.pending()[k] as usize;
-            if r == robot {
-                after = true;
-                continue;
-            }
-            if after {
-                c.action_mask(r, &mut self.mask);
-                let a = rule.decide(&c, r, &self.mask);
-                c.act_or_wait(r, a);
-            }
-        }
+        let rule = &mut self.base;
+        // The robots still unassigned in this epoch, and everything after,
+        // decide by the base rule (which never proposes an infeasible task).
+        let _ = rule.decide_epoch(&mut Epoch::lenient(c, &mut self.mask));
         c.advance();
         let end = c.time_s() + self.horizon_s;
         while !c.done() && c.time_s() < end {
-            for k in 0..c.pending().len() {
-                let r = c.pending()[k] as usize;
-                c.action_mask(r, &mut self.mask);
-                let a = rule.decide(&c, r, &self.mask);
-                c.act_or_wait(r, a);
-            }
+            let _ = rule.decide_epoch(&mut Epoch::lenient(c, &mut self.mask));
             c.advance();
         }
-        satisfied(&c) - 0.01 * c.ppl()
-    }
-}
-
-impl Default for Rollout {
-    fn default() -> Self {
-        Rollout::new(DEFAULT_HORIZON_S, DEFAULT_FUTURES)
+        satisfied(c) - 0.01 * c.ppl()
     }
 }
 
@@ -127,24 +198,50 @@ impl Policy for Rollout {
         let base = self.base.decide(sim, robot, mask);
         self.candidates.clear();
         self.candidates.extend((0..wait).filter(|&a| mask[a]));
-        if self.candidates.len() <= 1 {
+        if self.candidates.is_empty() || (self.candidates.len() == 1 && !self.waits) {
             return base;
+        }
+        if self.waits || base == wait {
+            self.candidates.push(wait);
         }
         self.decisions += 1;
         let key = splitmix(self.episode_seed ^ splitmix(self.decisions));
-        let mut best = (f64::NEG_INFINITY, base);
+        let nf = self.futures as usize;
+        // The base rule's own choice first: every other candidate is judged
+        // by its paired difference to it on the same futures.
+        let mut base_scores = std::mem::take(&mut self.base_scores);
+        base_scores.clear();
+        for f in 0..nf as u64 {
+            base_scores.push(self.score(sim, robot, base, splitmix(key ^ f)));
+        }
+        let mut best = (0.0, base);
         let candidates = std::mem::take(&mut self.candidates);
         for &a in &candidates {
-            let mut total = 0.0;
-            for f in 0..self.futures as u64 {
-                total += self.score(sim, robot, a, splitmix(key ^ f));
+            if a == base {
+                continue;
             }
-            // The rule's own choice wins ties.
-            let s = total + if a == base { 1e-9 } else { 0.0 };
-            if s > best.0 {
-                best = (s, a);
+            let (mut sum, mut sum2) = (0.0, 0.0);
+            for f in 0..nf {
+                let d = self.score(sim, robot, a, splitmix(key ^ f as u64)) - base_scores[f];
+                sum += d;
+                sum2 += d * d;
+            }
+            let mean = sum / nf as f64;
+            let var = if nf > 1 {
+                ((sum2 - sum * mean) / (nf - 1) as f64).max(0.0)
+            } else {
+                0.0
+            };
+            // The lower end of the gain: the mean less `confidence` standard
+            // errors, less the margin for a wait.
+            let low = mean
+                - self.confidence * (var / nf as f64).sqrt()
+                - if a == wait { self.wait_margin } else { 0.0 };
+            if low > best.0 {
+                best = (low, a);
             }
         }
+        self.base_scores = base_scores;
         self.candidates = candidates;
         best.1
     }
@@ -170,12 +267,22 @@ mod tests {
     #[test]
     fn the_planner_is_feasible_deterministic_and_never_idles() {
         let line = short_case();
-        let run = || run_episodes(&line, || Ok(Rollout::new(600.0, 2)), 3, 17, 2, &|| {}).unwrap();
+        let run = || {
+            run_episodes(
+                &line,
+                || Ok(Rollout::new(RuleKind::NearestRobot, 600.0, 2)),
+                3,
+                17,
+                2,
+                &|| {},
+            )
+            .unwrap()
+        };
         // Strict runs: an infeasible action would be an error.
         let a = run();
         let b = run();
         assert_eq!(a, b);
-        let mut p = Rollout::new(600.0, 2);
+        let mut p = Rollout::new(RuleKind::FcfsBacklog, 600.0, 2).with_waits(false, 0.0);
         let mut sim = Sim::new(line.clone(), 17);
         let mut mask = vec![false; line.n_actions()];
         p.reset(17);

@@ -1,14 +1,24 @@
 //! Dispatching rules, the baselines every learned policy is compared with.
 //!
-//! All but `random` share one scheme: among the machines with a feasible task
-//! for this robot, take the first in the rule's order; on it, load the type
-//! the backlog asks for most (at the first machine the largest
-//! `D_l - Y_l - WIP_l`, elsewhere the largest `D_l - Y_l`, ties to the lower
-//! index), and unload only when nothing can be loaded. Robots act in index
-//! order on the state the robots before them left, so each takes the first
-//! task no robot before it took in this epoch.
+//! *Vehicle-initiated* rules (all but `random` share one scheme): among the
+//! machines with a feasible task for this robot, take the first in the
+//! rule's order; on it, load the type the backlog asks for most (at the
+//! first machine the largest `D_l - Y_l - WIP_l`, elsewhere the largest
+//! `D_l - Y_l`, ties to the lower index), and unload only when nothing can
+//! be loaded. Robots act in index order on the state the robots before them
+//! left, so each takes the first task no robot before it took in this epoch.
+//!
+//! *Workcenter-initiated* rules pick the machine first and then the robot
+//! to send, repeatedly, on the state the epoch's earlier assignments left,
+//! until no pending robot or no feasible task is left (the rest wait):
+//! `nearest-robot` takes the machines in fcfs-backlog's order and sends the
+//! nearest unassigned pending robot; `bottleneck-nearest-robot` does the
+//! same with the bottleneck ahead of the other machines; `shortest-task`
+//! takes the (machine, robot) pair whose travel plus service time is the
+//! shortest. The task on the machine is chosen as above.
 
-use super::Policy;
+use super::{decide_from_epoch, Epoch, Policy};
+use crate::error::Result;
 use crate::line::Dest;
 use crate::props;
 use crate::sim::rng::{Stream, POLICY_STREAM};
@@ -29,16 +39,28 @@ pub enum RuleKind {
     /// free space first (clears the way before the line blocks), then ready
     /// order.
     MinOutgoingSpace,
+    /// Workcenter-initiated: the machine ready longest (fcfs-backlog's
+    /// order) calls the nearest pending robot (ties: the lower index).
+    NearestRobot,
+    /// As `NearestRobot`, with the bottleneck machine ahead of the others.
+    BottleneckNearestRobot,
+    /// Workcenter-initiated: the (machine, pending robot) pair with the
+    /// shortest travel plus service (unload, load) time; ties: ready order,
+    /// machine index, robot index.
+    ShortestTask,
 }
 
 impl RuleKind {
     /// Every rule, in the order reports list them.
-    pub const ALL: [RuleKind; 5] = [
+    pub const ALL: [RuleKind; 8] = [
         RuleKind::Random,
         RuleKind::FcfsBacklog,
         RuleKind::Nearest,
         RuleKind::OwPriority,
         RuleKind::MinOutgoingSpace,
+        RuleKind::NearestRobot,
+        RuleKind::BottleneckNearestRobot,
+        RuleKind::ShortestTask,
     ];
     /// The rule's command-line name.
     pub fn name(self) -> &'static str {
@@ -48,7 +70,17 @@ impl RuleKind {
             RuleKind::Nearest => "nearest",
             RuleKind::OwPriority => "ow-priority",
             RuleKind::MinOutgoingSpace => "min-outgoing-space",
+            RuleKind::NearestRobot => "nearest-robot",
+            RuleKind::BottleneckNearestRobot => "bottleneck-nearest-robot",
+            RuleKind::ShortestTask => "shortest-task",
         }
+    }
+    /// Whether the rule picks machines first and then the robot to send.
+    pub fn workcenter_initiated(self) -> bool {
+        matches!(
+            self,
+            RuleKind::NearestRobot | RuleKind::BottleneckNearestRobot | RuleKind::ShortestTask
+        )
     }
     /// Parse a rule name.
     pub fn from_name(s: &str) -> Option<RuleKind> {
@@ -62,6 +94,9 @@ pub struct Rule {
     kind: RuleKind,
     rng: Stream,
     ow: Vec<f64>,
+    /// A copy of the simulator for the per-robot form of the
+    /// workcenter-initiated rules.
+    scratch: Option<Box<(Sim, Vec<bool>)>>,
 }
 
 impl Rule {
@@ -70,6 +105,7 @@ impl Rule {
             kind,
             rng: Stream::new(0, POLICY_STREAM),
             ow: Vec::new(),
+            scratch: None,
         }
     }
     pub fn kind(&self) -> RuleKind {
@@ -100,6 +136,70 @@ fn best_on_machine(sim: &Sim, j: usize, mask: &[bool]) -> Option<usize> {
         .or(mask[base + n_l].then_some(base + n_l))
 }
 
+/// The next assignment of a workcenter-initiated rule on the state `sim`
+/// is in, given `mask`, the mask any unassigned pending robot has (for an
+/// idle robot the mask does not depend on the robot): (robot, action).
+fn workcenter_pick(kind: RuleKind, sim: &Sim, mask: &[bool]) -> Option<(usize, usize)> {
+    let line = &**sim.line();
+    let ps = sim.plant_state();
+    let lp1 = line.n_products() + 1;
+    let robots = || {
+        sim.pending()
+            .iter()
+            .map(|&r| r as usize)
+            .filter(|&r| sim.awaits(r))
+    };
+    let dist = |r: usize, j: usize| (ps.robot_machine[r] as i64 - j as i64).unsigned_abs();
+    // (key, machine, robot, action); strictly smaller keys win, so ties go
+    // to the lower machine, then the lower robot.
+    let mut best: Option<((f64, f64, f64), usize, usize, usize)> = None;
+    for j in 0..line.n_machines() {
+        if !mask[j * lp1..(j + 1) * lp1].iter().any(|&ok| ok) {
+            continue;
+        }
+        let Some(a) = best_on_machine(sim, j, mask) else {
+            continue;
+        };
+        let ready = sim.ready_since(j);
+        match kind {
+            RuleKind::NearestRobot | RuleKind::BottleneckNearestRobot => {
+                let first = if kind == RuleKind::BottleneckNearestRobot {
+                    (j != line.bottleneck) as u8 as f64
+                } else {
+                    0.0
+                };
+                let key = (first, ready, 0.0);
+                if best.is_none_or(|(k, ..)| key < k) {
+                    // The nearest unassigned pending robot, ties to the lower index.
+                    if let Some(r) = robots().min_by_key(|&r| (dist(r, j), r)) {
+                        best = Some((key, j, r, a));
+                    }
+                }
+            }
+            RuleKind::ShortestTask => {
+                let mc = &line.machines[j];
+                let service = if ps.machines[j].finished == 1 {
+                    mc.unload_s
+                } else {
+                    0.0
+                } + if a % lp1 < line.n_products() {
+                    mc.load_s
+                } else {
+                    0.0
+                };
+                for r in robots() {
+                    let key = (dist(r, j) as f64 * line.travel_s + service, ready, 0.0);
+                    if best.is_none_or(|(k, ..)| key < k) {
+                        best = Some((key, j, r, a));
+                    }
+                }
+            }
+            _ => unreachable!("not a workcenter-initiated rule"),
+        }
+    }
+    best.map(|(_, _, r, a)| (r, a))
+}
+
 impl Policy for Rule {
     fn name(&self) -> String {
         self.kind.name().to_string()
@@ -109,7 +209,38 @@ impl Policy for Rule {
         self.rng = Stream::new(seed, POLICY_STREAM);
     }
 
+    fn decide_epoch(&mut self, epoch: &mut Epoch<'_>) -> Result<()> {
+        if !self.kind.workcenter_initiated() {
+            for k in 0..epoch.sim().pending().len() {
+                let r = epoch.sim().pending()[k] as usize;
+                let (sim, mask) = epoch.view(r);
+                let a = self.decide(sim, r, mask);
+                epoch.assign(r, a)?;
+            }
+            return Ok(());
+        }
+        loop {
+            let Some(r0) = (0..epoch.sim().pending().len())
+                .map(|k| epoch.sim().pending()[k] as usize)
+                .find(|&r| epoch.awaits(r))
+            else {
+                return Ok(());
+            };
+            let (sim, mask) = epoch.view(r0);
+            let Some((r, a)) = workcenter_pick(self.kind, sim, mask) else {
+                return Ok(());
+            };
+            epoch.assign(r, a)?;
+        }
+    }
+
     fn decide(&mut self, sim: &Sim, robot: usize, mask: &[bool]) -> usize {
+        if self.kind.workcenter_initiated() {
+            let mut scratch = self.scratch.take();
+            let a = decide_from_epoch(self, &mut scratch, sim, robot, mask);
+            self.scratch = scratch;
+            return a;
+        }
         let line = &**sim.line();
         let wait = line.n_actions() - 1;
         if self.kind == RuleKind::Random {
@@ -154,7 +285,10 @@ impl Policy for Rule {
                     };
                     (space, ready, 0.0)
                 }
-                RuleKind::Random => unreachable!(),
+                RuleKind::Random
+                | RuleKind::NearestRobot
+                | RuleKind::BottleneckNearestRobot
+                | RuleKind::ShortestTask => unreachable!(),
             };
             // Strictly smaller keys win, so ties go to the lower index.
             if best.is_none_or(|(k, _)| key < k) {

@@ -127,6 +127,9 @@ pub struct Sim {
     robot_machine: Vec<u32>,
     robot_busy: Vec<u8>,
     robot_task: Vec<u32>,
+    /// Per robot: when its current task is expected to end (travel plus
+    /// service at decision time, failures not foreseen).
+    robot_free_at: Vec<f64>,
     travel_end: Vec<f64>,
     // Demand and production.
     demand: Vec<f64>,
@@ -160,6 +163,8 @@ pub struct Sim {
     // The epoch.
     pending: Vec<u32>,
     acted: Vec<bool>,
+    /// Per robot: the action applied in this epoch (wait until it acts).
+    epoch_action: Vec<u32>,
 }
 
 impl Sim {
@@ -194,6 +199,7 @@ impl Sim {
             robot_machine: vec![0; n],
             robot_busy: vec![0; n],
             robot_task: vec![0; n],
+            robot_free_at: vec![0.0; n],
             travel_end: vec![INF; n],
             demand: vec![0.0; n_l],
             produced: vec![0.0; n_l],
@@ -229,6 +235,7 @@ impl Sim {
             events: 0,
             pending: Vec::with_capacity(n),
             acted: vec![false; n],
+            epoch_action: vec![0; n],
             line,
         };
         sim.reset(seed);
@@ -276,6 +283,8 @@ impl Sim {
         }
         for r in 0..line.n_robots() {
             self.robot_machine[r] = line.robot_start[r] as u32;
+            self.robot_task[r] = line.robot_start[r] as u32;
+            self.robot_free_at[r] = 0.0;
             self.robot_busy[r] = 0;
             self.travel_end[r] = INF;
             self.robot_busy_s[r] = 0.0;
@@ -342,6 +351,67 @@ impl Sim {
         }
     }
 
+    /// Make `self` the same episode state as `other` (of the same line),
+    /// reusing `self`'s memory: after the first copy between two simulators
+    /// of one line this allocates nothing. A lookahead copies the live
+    /// simulator into a scratch one this way at every candidate.
+    pub fn copy_from(&mut self, other: &Sim) {
+        macro_rules! copy {
+            ($($f:ident),* $(,)?) => { $( self.$f.clone_from(&other.$f); )* };
+        }
+        copy!(
+            line,
+            seed,
+            t,
+            done,
+            ms,
+            op,
+            op_end,
+            op_left,
+            toggle_at,
+            fail_rng,
+            task_robot,
+            task_load,
+            ready_since,
+            was_ready,
+            buf_parts,
+            buf_phys,
+            buf_free,
+            buf_parts_total,
+            robot_machine,
+            robot_busy,
+            robot_task,
+            robot_free_at,
+            travel_end,
+            demand,
+            produced,
+            released,
+            demand_rng,
+            next_order,
+            next_order_type,
+            next_det,
+            status,
+            status_since,
+            dirty,
+            task_bits,
+            feeders,
+            time_in,
+            robot_busy_s,
+            robot_travel_s,
+            robot_busy_since,
+            robot_travel_since,
+            d_sc,
+            ppl_unit_s,
+            d_sc_at_epoch,
+            total_reward,
+            decisions,
+            events,
+            pending,
+            acted,
+            epoch_action,
+        );
+    }
+
     fn schedule_order(&mut self) {
         let mean = 3600.0 / self.line.demand.rate_per_h;
         self.next_order = self.t + self.demand_rng.exponential(mean);
@@ -373,6 +443,12 @@ impl Sim {
     /// Whether `robot` is pending and has not acted yet in this epoch.
     pub fn awaits(&self, robot: usize) -> bool {
         robot < self.acted.len() && !self.acted[robot] && self.pending.contains(&(robot as u32))
+    }
+    /// The actions applied in this epoch so far, per robot (wait for a robot
+    /// that has not acted or is not pending): the epoch's joint assignment
+    /// once every pending robot has acted.
+    pub fn epoch_actions(&self) -> &[u32] {
+        &self.epoch_action
     }
     /// When machine `j` last became ready (spec 2), seconds.
     pub fn ready_since(&self, j: usize) -> f64 {
@@ -438,6 +514,8 @@ impl Sim {
             buffer_free: &self.buf_free,
             robot_machine: &self.robot_machine,
             robot_busy: &self.robot_busy,
+            robot_dest: &self.robot_task,
+            robot_free_at: &self.robot_free_at,
             demand: &self.demand,
             produced: &self.produced,
         }
@@ -555,6 +633,7 @@ impl Sim {
     fn apply(&mut self, robot: usize, a: Action) {
         self.acted[robot] = true;
         self.decisions += 1;
+        self.epoch_action[robot] = a.encode(&self.line) as u32;
         let (j, load) = match a {
             Action::Wait => return,
             Action::Task { machine, load } => (machine, load),
@@ -584,6 +663,15 @@ impl Sim {
         self.robot_task[robot] = j as u32;
         let dist =
             (self.robot_machine[robot] as i64 - j as i64).unsigned_abs() as f64 * line.travel_s;
+        let mc = &line.machines[j];
+        self.robot_free_at[robot] = self.t
+            + dist
+            + if self.ms[j].finished == 1 {
+                mc.unload_s
+            } else {
+                0.0
+            }
+            + if load.is_some() { mc.load_s } else { 0.0 };
         if dist > 0.0 {
             self.op[j] = Op::AwaitRobot;
             self.travel_end[robot] = self.t + dist;
@@ -650,6 +738,7 @@ impl Sim {
     fn open_epoch(&mut self) {
         self.pending.clear();
         self.acted.fill(false);
+        self.epoch_action.fill((self.line.n_actions() - 1) as u32);
         if self.done {
             return;
         }
