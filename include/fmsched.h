@@ -93,6 +93,12 @@ typedef enum FmsObsLayout {
      * The paper's Eq. 2 (`FmsLineInfo.paper_obs_len`).
      */
     FMS_OBS_PAPER = 1,
+    /**
+     * The extended observation plus the other robots' distances, idle
+     * share and time until free (`FmsLineInfo.team_obs_len`); it reads
+     * `FmsPlantState.robot_dest` and `robot_free_at`.
+     */
+    FMS_OBS_TEAM = 2,
 } FmsObsLayout;
 
 /**
@@ -177,6 +183,10 @@ typedef struct FmsLineInfo {
      * Travel time between adjacent machines, seconds.
      */
     double travel_s;
+    /**
+     * Length of one robot's observation in the team layout.
+     */
+    size_t team_obs_len;
 } FmsLineInfo;
 
 /**
@@ -308,6 +318,19 @@ typedef struct FmsPlantState {
      * Number of product types (length of `demand` and of `produced`).
      */
     size_t n_products;
+    /**
+     * Per robot (`n_robots`), or NULL when not reported: the machine of
+     * the robot's current task (busy), or the one it stands at (idle).
+     * The `team` observation layout uses it; NULL means busy robots stay
+     * where `robot_machine` says.
+     */
+    const uint32_t *robot_dest;
+    /**
+     * Per robot (`n_robots`), or NULL when not reported: when its current
+     * task is expected to end, seconds on the clock of `time_s` (finite).
+     * NULL means busy robots are taken to be free now.
+     */
+    const double *robot_free_at;
 } FmsPlantState;
 
 /**
@@ -548,6 +571,26 @@ enum FmsStatus fms_policy_decide_state(const struct FmsPolicy *policy,
                                        const struct FmsPlantState *state,
                                        uint32_t robot,
                                        struct FmsAssignment *out);
+
+/**
+ * The joint assignment of an epoch in a plant state a gateway reports: every
+ * idle robot (`robot_busy[r] == 0`), in robot order, decides on the state
+ * with the assignments of the robots before it applied (their machines
+ * assigned, slots and parts reserved, as the simulator does at a decision),
+ * so no two robots are sent to one machine or one part. `out` must hold
+ * `out_len == n_robots` assignments; `out[r]` is robot `r`'s (wait for a
+ * busy robot). Calling `fms_policy_decide_state` for each idle robot in
+ * robot order, each time on the state with the earlier answers applied,
+ * gives the same answers. For a sim's own plant state at the start of an
+ * epoch it answers as the simulator's epoch would. `out` is written only on
+ * success. Thread-safe as `fms_policy_decide_state`; no allocation after
+ * the first call on a thread.
+ */
+enum FmsStatus fms_policy_decide_epoch(const struct FmsPolicy *policy,
+                                       const struct FmsLine *line,
+                                       const struct FmsPlantState *state,
+                                       struct FmsAssignment *out,
+                                       size_t out_len);
 
 /**
  * Free a policy. NULL is fine. The caller must not use `policy` afterwards,

@@ -221,6 +221,15 @@ class Policy {
         detail::check(fms_policy_decide_state(raw(), line.raw(), &state, robot, &a));
         return a;
     }
+    /// The joint assignment of an epoch: one task per robot (wait for the
+    /// busy ones), the idle robots deciding in robot order, each on the state
+    /// with the earlier assignments applied.
+    std::vector<FmsAssignment> decide_epoch(const Line &line, const FmsPlantState &state) const {
+        std::vector<FmsAssignment> out(state.n_robots);
+        detail::check(
+            fms_policy_decide_epoch(raw(), line.raw(), &state, out.data(), out.size()));
+        return out;
+    }
     /// The C handle (still owned by this object).
     const FmsPolicy *raw() const noexcept { return p_.get(); }
 

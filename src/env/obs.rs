@@ -14,6 +14,12 @@ pub enum ObsLayout {
     /// The paper's plus machine flags, buffers, backlog, own position,
     /// opportunity windows and time of shift, all scaled to about [-1, 1].
     Extended,
+    /// The extended layout plus what coordination needs: per machine, the
+    /// robot's own distance to it, how much nearer the nearest other idle
+    /// robot stands, and how much sooner any other robot could be there
+    /// (a busy one once its task ends, from its task's machine); and the
+    /// share of the other robots that are idle.
+    Team,
 }
 
 impl ObsLayout {
@@ -22,6 +28,7 @@ impl ObsLayout {
         match self {
             ObsLayout::Paper => "paper",
             ObsLayout::Extended => "extended",
+            ObsLayout::Team => "team",
         }
     }
     /// Parse a layout name.
@@ -29,6 +36,7 @@ impl ObsLayout {
         match s {
             "paper" => Some(ObsLayout::Paper),
             "extended" => Some(ObsLayout::Extended),
+            "team" => Some(ObsLayout::Team),
             _ => None,
         }
     }
@@ -38,6 +46,7 @@ impl ObsLayout {
         match self {
             ObsLayout::Paper => m + m * l,
             ObsLayout::Extended => 8 * m + 2 * m * l + 1,
+            ObsLayout::Team => 11 * m + 2 * m * l + 2,
         }
     }
 }
@@ -134,7 +143,52 @@ pub fn observe(
     }
     k += m;
     out[k] = (state.time_s / line.horizon_s).min(1.0) as f32;
-    debug_assert_eq!(k + 1, out.len());
+    k += 1;
+    if layout == ObsLayout::Team {
+        k += write_team(line, state, robot, &mut out[k..]);
+    }
+    debug_assert_eq!(k, out.len());
+}
+
+/// The team features of [`ObsLayout::Team`] for `robot`; returns their count
+/// (`3 M + 1`).
+fn write_team(line: &Line, state: &PlantState<'_>, robot: usize, out: &mut [f32]) -> usize {
+    let m = line.n_machines();
+    let n = state.robot_machine.len();
+    let span = (m.max(2) - 1) as f64;
+    let unit_s = line.ct_sc().max(1.0);
+    let me = state.robot_machine[robot] as i64;
+    let mut idle_others = 0usize;
+    for r in 0..n {
+        idle_others += (r != robot && state.robot_busy[r] == 0) as usize;
+    }
+    for j in 0..m {
+        let own = (me - j as i64).unsigned_abs() as f64;
+        // Nearest other idle robot, and the earliest any other robot could
+        // stand at j.
+        let mut other_idle = f64::INFINITY;
+        let mut other_arrival = f64::INFINITY;
+        for r in 0..n {
+            if r == robot {
+                continue;
+            }
+            let from = state.robot_destination(r) as i64;
+            let d = (from - j as i64).unsigned_abs() as f64;
+            if state.robot_busy[r] == 0 {
+                other_idle = other_idle.min(d);
+            }
+            other_arrival = other_arrival.min(state.robot_free_in(r) + d * line.travel_s);
+        }
+        out[j] = (own / span) as f32;
+        out[m + j] = ((other_idle - own) / span).clamp(-1.0, 1.0) as f32;
+        out[2 * m + j] = ((other_arrival - own * line.travel_s) / unit_s).clamp(-1.0, 1.0) as f32;
+    }
+    out[3 * m] = if n > 1 {
+        idle_others as f32 / (n - 1) as f32
+    } else {
+        0.0
+    };
+    3 * m + 1
 }
 
 /// Write the global state of Eq. 4 into `out` (`state_len(line)`).

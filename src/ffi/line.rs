@@ -57,6 +57,8 @@ pub struct FmsLineInfo {
     pub horizon_s: f64,
     /// Travel time between adjacent machines, seconds.
     pub travel_s: f64,
+    /// Length of one robot's observation in the team layout.
+    pub team_obs_len: usize,
 }
 
 /// Parse and validate a line from YAML text.
@@ -134,6 +136,7 @@ pub unsafe extern "C" fn fms_line_info(line: *const FmsLine, out: *mut FmsLineIn
             bottleneck: line.bottleneck,
             horizon_s: line.horizon_s,
             travel_s: line.travel_s,
+            team_obs_len: ObsLayout::Team.len(line),
         };
         Ok(())
     })

@@ -42,6 +42,15 @@ pub struct FmsPlantState {
     pub produced: *const f64,
     /// Number of product types (length of `demand` and of `produced`).
     pub n_products: usize,
+    /// Per robot (`n_robots`), or NULL when not reported: the machine of
+    /// the robot's current task (busy), or the one it stands at (idle).
+    /// The `team` observation layout uses it; NULL means busy robots stay
+    /// where `robot_machine` says.
+    pub robot_dest: *const u32,
+    /// Per robot (`n_robots`), or NULL when not reported: when its current
+    /// task is expected to end, seconds on the clock of `time_s` (finite).
+    /// NULL means busy robots are taken to be free now.
+    pub robot_free_at: *const f64,
 }
 
 /// The task a policy assigns to a robot.
@@ -71,6 +80,27 @@ impl FmsAssignment {
     }
 }
 
+/// The pointer of a slice, NULL for an empty one (an array not reported).
+fn nullable<T>(s: &[T]) -> *const T {
+    if s.is_empty() {
+        std::ptr::null()
+    } else {
+        s.as_ptr()
+    }
+}
+
+/// An optional array: NULL is "not reported" (an empty slice).
+///
+/// # Safety
+/// As [`slice`] when `ptr` is not NULL.
+unsafe fn optional<'a, T>(ptr: *const T, len: usize, name: &str) -> FfiResult<&'a [T]> {
+    if ptr.is_null() {
+        Ok(&[])
+    } else {
+        slice(ptr, len, name)
+    }
+}
+
 impl FmsPlantState {
     /// The same arrays seen as C pointers (no copy).
     pub(crate) fn from_plant(s: &PlantState<'_>) -> FmsPlantState {
@@ -88,6 +118,8 @@ impl FmsPlantState {
             demand: s.demand.as_ptr(),
             produced: s.produced.as_ptr(),
             n_products: s.demand.len(),
+            robot_dest: nullable(s.robot_dest),
+            robot_free_at: nullable(s.robot_free_at),
         }
     }
 
@@ -125,6 +157,8 @@ impl FmsPlantState {
             robot_busy: slice(self.robot_busy, n, "state.robot_busy")?,
             demand: slice(self.demand, l, "state.demand")?,
             produced: slice(self.produced, l, "state.produced")?,
+            robot_dest: optional(self.robot_dest, n, "state.robot_dest")?,
+            robot_free_at: optional(self.robot_free_at, n, "state.robot_free_at")?,
         };
         Ok(state)
     }

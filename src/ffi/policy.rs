@@ -1,8 +1,8 @@
 //! `FmsPolicy`: a trained actor, answering decisions from many threads.
 
 use super::{
-    exact_len, ffi_boundary, out_ptr, req, robot_index, slice, utf8, FfiError, FmsAssignment,
-    FmsLine, FmsPlantState, FmsSim, FmsStatus,
+    exact_len, ffi_boundary, out_ptr, req, robot_index, slice, slice_mut, utf8, FfiError,
+    FfiResult, FmsAssignment, FmsLine, FmsPlantState, FmsSim, FmsStatus,
 };
 use crate::env::{infeasibility, Action, ObsLayout};
 use crate::policy::neural::{ActorKind, NeuralPolicy};
@@ -113,6 +113,7 @@ pub unsafe extern "C" fn fms_policy_info(
             obs_layout: match m.obs_layout {
                 ObsLayout::Extended => 0,
                 ObsLayout::Paper => 1,
+                ObsLayout::Team => 2,
             },
             actor: match m.actor {
                 ActorKind::PerRobot => 0,
@@ -250,6 +251,53 @@ pub unsafe extern "C" fn fms_policy_decide_state(
         *out = FmsAssignment::from_action(line, a);
         Ok(())
     })
+}
+
+/// The joint assignment of an epoch in a plant state a gateway reports: every
+/// idle robot (`robot_busy[r] == 0`), in robot order, decides on the state
+/// with the assignments of the robots before it applied (their machines
+/// assigned, slots and parts reserved, as the simulator does at a decision),
+/// so no two robots are sent to one machine or one part. `out` must hold
+/// `out_len == n_robots` assignments; `out[r]` is robot `r`'s (wait for a
+/// busy robot). Calling `fms_policy_decide_state` for each idle robot in
+/// robot order, each time on the state with the earlier answers applied,
+/// gives the same answers. For a sim's own plant state at the start of an
+/// epoch it answers as the simulator's epoch would. `out` is written only on
+/// success. Thread-safe as `fms_policy_decide_state`; no allocation after
+/// the first call on a thread.
+#[no_mangle]
+pub unsafe extern "C" fn fms_policy_decide_epoch(
+    policy: *const FmsPolicy,
+    line: *const FmsLine,
+    state: *const FmsPlantState,
+    out: *mut FmsAssignment,
+    out_len: usize,
+) -> FmsStatus {
+    ffi_boundary!("fms_policy_decide_epoch", {
+        let p = &req(policy, "policy")?.policy;
+        let line = &req(line, "line")?.line;
+        let state = req(state, "state")?;
+        let n = line.n_robots();
+        exact_len("out_len", out_len, n)?;
+        let out = slice_mut(out, out_len, "out")?;
+        let ps = state.borrow(line)?;
+        let acts = ACTIONS.with(|cell| -> FfiResult<Vec<usize>> {
+            let mut acts = std::mem::take(&mut *cell.borrow_mut());
+            acts.resize(n, 0);
+            p.decide_epoch_plant(line, &ps, &mut acts)?;
+            Ok(acts)
+        })?;
+        for (o, &a) in out.iter_mut().zip(&acts) {
+            *o = FmsAssignment::from_action(line, a);
+        }
+        ACTIONS.with(|cell| *cell.borrow_mut() = acts);
+        Ok(())
+    })
+}
+
+thread_local! {
+    /// Scratch of `fms_policy_decide_epoch`.
+    static ACTIONS: RefCell<Vec<usize>> = const { RefCell::new(Vec::new()) };
 }
 
 /// Free a policy. NULL is fine. The caller must not use `policy` afterwards,

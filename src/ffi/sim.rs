@@ -45,15 +45,20 @@ pub enum FmsObsLayout {
     FMS_OBS_EXTENDED = 0,
     /// The paper's Eq. 2 (`FmsLineInfo.paper_obs_len`).
     FMS_OBS_PAPER = 1,
+    /// The extended observation plus the other robots' distances, idle
+    /// share and time until free (`FmsLineInfo.team_obs_len`); it reads
+    /// `FmsPlantState.robot_dest` and `robot_free_at`.
+    FMS_OBS_TEAM = 2,
 }
 
 pub(crate) fn layout_from_u32(v: u32, name: &str) -> Result<ObsLayout, FfiError> {
     match v {
         0 => Ok(ObsLayout::Extended),
         1 => Ok(ObsLayout::Paper),
+        2 => Ok(ObsLayout::Team),
         _ => Err(FfiError::arg(
             name,
-            format!("{v} is not an observation layout (0 extended, 1 paper)"),
+            format!("{v} is not an observation layout (0 extended, 1 paper, 2 team)"),
         )),
     }
 }

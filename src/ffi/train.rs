@@ -51,7 +51,7 @@ pub unsafe extern "C" fn fms_train_options_default(out: *mut FmsTrainOptions) ->
             algo: c"modified-maddpg".as_ptr(),
             episodes: 1000,
             seed: 0,
-            obs_layout: 0,
+            obs_layout: 2,
             resume: 0,
             init: std::ptr::null(),
         };

@@ -148,7 +148,7 @@ impl Trainer {
             learner,
             replay: Replay::new(lay, h.replay, h.n_step, h.gamma),
             demos: Replay::new(lay, h.replay, h.n_step, h.gamma),
-            demo_rule: h.demonstrator(),
+            demo_rule: h.demonstrator(line),
             best: None,
             rng_explore: stream(seed, STREAM_EXPLORE),
             rng_sample: stream(seed, STREAM_SAMPLE),
@@ -210,7 +210,11 @@ impl Trainer {
                         .observe(k, self.obs, &mut obs_now[k * o_n..(k + 1) * o_n]);
                 }
                 self.sim.action_mask(k, &mut mask);
-                if self.h.no_idle && mask[..wait].iter().any(|&m| m) {
+                // Robots decide in index order: one that waits leaves its
+                // task to the pending robots after it, so only the last of
+                // them is kept from idling.
+                let others_after = (k + 1..k_n).any(|r| self.sim.awaits(r));
+                if self.h.no_idle && !others_after && mask[..wait].iter().any(|&m| m) {
                     mask[wait] = false;
                 }
                 obs_rec[k * o_n..(k + 1) * o_n].copy_from_slice(&obs_now[k * o_n..(k + 1) * o_n]);

@@ -41,8 +41,9 @@ pub struct TrainArgs {
     /// curve.csv, curve.png).
     #[arg(long, short)]
     pub out: PathBuf,
-    /// Observation layout of the actors: paper or extended.
-    #[arg(long, default_value = "extended")]
+    /// Observation layout of the actors: paper, extended or team (extended
+    /// plus where the other robots are and when they are free).
+    #[arg(long, default_value = "team")]
     pub obs: String,
     /// Start from the policy in this directory (or file): transfer learning.
     #[arg(long)]
@@ -220,7 +221,10 @@ pub fn run(args: TrainArgs) -> Result<()> {
     })?;
     let obs = ObsLayout::from_name(&args.obs).ok_or_else(|| Error::InvalidArgument {
         name: "--obs".into(),
-        message: format!("unknown layout {:?}; known: paper, extended", args.obs),
+        message: format!(
+            "unknown layout {:?}; known: paper, extended, team",
+            args.obs
+        ),
     })?;
     let line = Arc::new(config::load_line(&args.line)?);
     let mut hyper = HyperParams::from_line(&line)?;

@@ -273,6 +273,7 @@ pub(crate) fn obs_len_for(layout: ObsLayout, m: usize, l: usize) -> usize {
     match layout {
         ObsLayout::Paper => m + m * l,
         ObsLayout::Extended => 8 * m + 2 * m * l + 1,
+        ObsLayout::Team => 11 * m + 2 * m * l + 2,
     }
 }
 

@@ -344,6 +344,60 @@ impl NeuralPolicy {
         self.check_robot(robot)?;
         Ok(self.decide_checked(line, state, robot, None))
     }
+
+    /// The joint assignment of an epoch in a plant state a gateway reports:
+    /// every idle robot in robot order, each deciding on the state with the
+    /// assignments of the robots before it applied
+    /// ([`PlantBuf::assign`](crate::env::PlantBuf::assign)), exactly as the
+    /// simulator's epoch does. `out[r]` gets robot `r`'s action (wait for a
+    /// busy robot); `out` is written only on success. Allocates nothing
+    /// after the first call on a thread.
+    pub fn decide_epoch_plant(
+        &self,
+        line: &Line,
+        state: &PlantState<'_>,
+        out: &mut [usize],
+    ) -> Result<()> {
+        state.check(line)?;
+        self.check_line(line)?;
+        let n = line.n_robots();
+        if out.len() != n {
+            return Err(Error::arg(
+                "out",
+                format!("length {}, the line has {n} robots", out.len()),
+            ));
+        }
+        let wait = line.n_actions() - 1;
+        EPOCH.with(|cell| {
+            let mut guard = cell.try_borrow_mut().ok();
+            let mut fresh = (env::PlantBuf::default(), Vec::new());
+            let (buf, acts) = match guard.as_deref_mut() {
+                Some(b) => (&mut b.0, &mut b.1),
+                None => (&mut fresh.0, &mut fresh.1),
+            };
+            buf.copy_from(state);
+            acts.clear();
+            for r in 0..n {
+                let a = if buf.robot_busy[r] == 0 {
+                    self.decide_checked(line, &buf.view(), r, None)
+                } else {
+                    wait
+                };
+                if let Some(act) = env::Action::decode(line, a) {
+                    buf.assign(line, r, act);
+                }
+                acts.push(a);
+            }
+            out.copy_from_slice(acts);
+        });
+        Ok(())
+    }
+}
+
+thread_local! {
+    /// Scratch of [`NeuralPolicy::decide_epoch_plant`]: the state being
+    /// assigned on and the actions so far.
+    static EPOCH: RefCell<(env::PlantBuf, Vec<usize>)> = RefCell::new(Default::default());
 }
 
 impl Policy for NeuralPolicy {
@@ -385,7 +439,7 @@ mod tests {
     #[test]
     fn obs_len_formula_matches_the_layouts() {
         let line = case_study();
-        for layout in [ObsLayout::Paper, ObsLayout::Extended] {
+        for layout in [ObsLayout::Paper, ObsLayout::Extended, ObsLayout::Team] {
             assert_eq!(
                 format::obs_len_for(layout, line.n_machines(), line.n_products()),
                 layout.len(&line),
