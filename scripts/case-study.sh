@@ -18,6 +18,5 @@ cargo build --release --locked
 resume=()
 [ -f "$out/checkpoint.safetensors" ] && resume=(--resume)
 "$bin" train "$line" --algo modified-maddpg --episodes 150 --seed 0 --out "$out" "${resume[@]}"
-rules=random,fcfs-backlog,nearest,ow-priority,min-outgoing-space
-"$bin" compare "$line" --policies "$out/policy.safetensors,$rules" --episodes 200 --seed 1000000
+"$bin" compare "$line" --policies "$out/policy.safetensors,rules" --episodes 200 --seed 1000000
 echo "policy: $out/policy.safetensors  (training curve: $out/curve.csv, $out/curve.png)"

@@ -31,7 +31,8 @@ typedef struct Copy {
     FmsMachineState *machines;
     uint32_t *buffer_parts, *buffer_free, *robot_machine;
     uint8_t *robot_busy;
-    double *demand, *produced;
+    uint32_t *robot_dest;
+    double *demand, *produced, *robot_free_at;
 } Copy;
 
 static void *dup_bytes(const void *src, size_t n) {
@@ -48,7 +49,11 @@ static int copy_state(Copy *c, const FmsPlantState *p, uint32_t robot) {
     c->robot_busy = dup_bytes(p->robot_busy, p->n_robots * sizeof *p->robot_busy);
     c->demand = dup_bytes(p->demand, p->n_products * sizeof *p->demand);
     c->produced = dup_bytes(p->produced, p->n_products * sizeof *p->produced);
+    c->robot_dest = dup_bytes(p->robot_dest, p->n_robots * sizeof *p->robot_dest);
+    c->robot_free_at = dup_bytes(p->robot_free_at, p->n_robots * sizeof *p->robot_free_at);
     c->state = *p;
+    c->state.robot_dest = c->robot_dest;
+    c->state.robot_free_at = c->robot_free_at;
     c->state.machines = c->machines;
     c->state.buffer_parts = c->buffer_parts;
     c->state.buffer_free = c->buffer_free;
@@ -58,7 +63,7 @@ static int copy_state(Copy *c, const FmsPlantState *p, uint32_t robot) {
     c->state.produced = c->produced;
     c->robot = robot;
     return c->machines && c->buffer_parts && c->buffer_free && c->robot_machine &&
-           c->robot_busy && c->demand && c->produced;
+           c->robot_busy && c->demand && c->produced && c->robot_dest && c->robot_free_at;
 }
 
 static void free_copy(Copy *c) {
@@ -68,6 +73,8 @@ static void free_copy(Copy *c) {
     free(c->robot_machine);
     free(c->robot_busy);
     free(c->demand);
+    free(c->robot_dest);
+    free(c->robot_free_at);
     free(c->produced);
 }
 

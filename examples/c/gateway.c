@@ -47,6 +47,8 @@ typedef struct Gateway {
     uint32_t *buffer_free;
     uint32_t *robot_machine;
     uint8_t *robot_busy;
+    uint32_t *robot_dest;
+    double *robot_free_at;
     double *demand;
     double *produced;
 } Gateway;
@@ -57,10 +59,12 @@ static int gateway_alloc(Gateway *g, const FmsLineInfo *info) {
     g->buffer_free = calloc(info->n_buffers, sizeof *g->buffer_free);
     g->robot_machine = calloc(info->n_robots, sizeof *g->robot_machine);
     g->robot_busy = calloc(info->n_robots, sizeof *g->robot_busy);
+    g->robot_dest = calloc(info->n_robots, sizeof *g->robot_dest);
+    g->robot_free_at = calloc(info->n_robots, sizeof *g->robot_free_at);
     g->demand = calloc(info->n_products, sizeof *g->demand);
     g->produced = calloc(info->n_products, sizeof *g->produced);
     return g->machines && g->buffer_parts && g->buffer_free && g->robot_machine &&
-           g->robot_busy && g->demand && g->produced;
+           g->robot_busy && g->robot_dest && g->robot_free_at && g->demand && g->produced;
 }
 
 static void gateway_free(Gateway *g) {
@@ -69,6 +73,8 @@ static void gateway_free(Gateway *g) {
     free(g->buffer_free);
     free(g->robot_machine);
     free(g->robot_busy);
+    free(g->robot_dest);
+    free(g->robot_free_at);
     free(g->demand);
     free(g->produced);
 }
@@ -77,7 +83,8 @@ static void gateway_free(Gateway *g) {
  * arrays and describe them with an FmsPlantState that points at them. */
 static FmsPlantState gateway_read(Gateway *g, const FmsPlantState *plant) {
     size_t i;
-    FmsPlantState s;
+    /* Zero-initialised: fields a gateway does not fill are NULL/0. */
+    FmsPlantState s = {0};
     for (i = 0; i < plant->n_machines; i++) {
         g->machines[i].up = plant->machines[i].up;
         g->machines[i].assigned = plant->machines[i].assigned;
@@ -89,6 +96,10 @@ static FmsPlantState gateway_read(Gateway *g, const FmsPlantState *plant) {
     for (i = 0; i < plant->n_robots; i++) {
         g->robot_machine[i] = plant->robot_machine[i];
         g->robot_busy[i] = plant->robot_busy[i];
+        /* Where each busy robot's task is, and when it should end: what the
+         * team observation layout reads (optional; NULL when not known). */
+        g->robot_dest[i] = plant->robot_dest[i];
+        g->robot_free_at[i] = plant->robot_free_at[i];
     }
     for (i = 0; i < plant->n_products; i++) {
         g->demand[i] = plant->demand[i];
@@ -103,6 +114,8 @@ static FmsPlantState gateway_read(Gateway *g, const FmsPlantState *plant) {
     s.n_buffers = plant->n_buffers;
     s.robot_machine = g->robot_machine;
     s.robot_busy = g->robot_busy;
+    s.robot_dest = g->robot_dest;
+    s.robot_free_at = g->robot_free_at;
     s.n_robots = plant->n_robots;
     s.demand = g->demand;
     s.produced = g->produced;

@@ -23,9 +23,9 @@ namespace {
 // The gateway's own copy of the plant.
 struct Gateway {
     std::vector<FmsMachineState> machines;
-    std::vector<std::uint32_t> buffer_parts, buffer_free, robot_machine;
+    std::vector<std::uint32_t> buffer_parts, buffer_free, robot_machine, robot_dest;
     std::vector<std::uint8_t> robot_busy;
-    std::vector<double> demand, produced;
+    std::vector<double> demand, produced, robot_free_at;
 
     // "Read the tags": copy the plant's values and describe them.
     FmsPlantState read(const FmsPlantState &p) {
@@ -34,6 +34,8 @@ struct Gateway {
         buffer_free.assign(p.buffer_free, p.buffer_free + p.n_buffers);
         robot_machine.assign(p.robot_machine, p.robot_machine + p.n_robots);
         robot_busy.assign(p.robot_busy, p.robot_busy + p.n_robots);
+        robot_dest.assign(p.robot_dest, p.robot_dest + p.n_robots);
+        robot_free_at.assign(p.robot_free_at, p.robot_free_at + p.n_robots);
         demand.assign(p.demand, p.demand + p.n_products);
         produced.assign(p.produced, p.produced + p.n_products);
         FmsPlantState s{};
@@ -46,6 +48,8 @@ struct Gateway {
         s.n_buffers = buffer_free.size();
         s.robot_machine = robot_machine.data();
         s.robot_busy = robot_busy.data();
+        s.robot_dest = robot_dest.data();
+        s.robot_free_at = robot_free_at.data();
         s.n_robots = robot_machine.size();
         s.demand = demand.data();
         s.produced = produced.data();

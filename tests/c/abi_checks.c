@@ -65,9 +65,9 @@ static void *read_file(const char *path, size_t *len) {
 /* A recorded decision event: copies of a plant state and the robot asked. */
 typedef struct Event {
     FmsMachineState machines[16];
-    uint32_t buffer_parts[64], buffer_free[16], robot_machine[8];
+    uint32_t buffer_parts[64], buffer_free[16], robot_machine[8], robot_dest[8];
     uint8_t robot_busy[8];
-    double demand[8], produced[8];
+    double demand[8], produced[8], robot_free_at[8];
     FmsPlantState state;
     uint32_t robot;
     uint32_t action; /* single-thread answer */
@@ -86,7 +86,11 @@ static void record(const FmsPlantState *p, uint32_t robot) {
     memcpy(e->robot_busy, p->robot_busy, p->n_robots * sizeof *p->robot_busy);
     memcpy(e->demand, p->demand, p->n_products * sizeof *p->demand);
     memcpy(e->produced, p->produced, p->n_products * sizeof *p->produced);
+    memcpy(e->robot_dest, p->robot_dest, p->n_robots * sizeof *p->robot_dest);
+    memcpy(e->robot_free_at, p->robot_free_at, p->n_robots * sizeof *p->robot_free_at);
     e->state = *p;
+    e->state.robot_dest = e->robot_dest;
+    e->state.robot_free_at = e->robot_free_at;
     e->state.machines = e->machines;
     e->state.buffer_parts = e->buffer_parts;
     e->state.buffer_free = e->buffer_free;
@@ -277,6 +281,7 @@ int main(int argc, char **argv) {
         size_t needed = 0;
         uint32_t action = 4242;
         FmsStep step = {-1.0, -1.0, 9};
+        FmsAssignment joint[8];
         FmsPlantState ps;
         size_t a;
         uint32_t r0;
@@ -426,6 +431,14 @@ int main(int argc, char **argv) {
             CHECK(fms_sim_done(sim, &done) == FMS_OK);
             if (done) break;
             CHECK(fms_sim_pending(sim, robots, 8, &n) == FMS_OK);
+            /* The joint answer for the epoch, before any robot acts: the
+             * per-robot answers below, each on the state the earlier ones
+             * left, must be the same. */
+            CHECK(fms_sim_plant_state(sim, &ps) == FMS_OK);
+            if (fms_policy_decide_epoch(policy, line, &ps, joint, info.n_robots) != FMS_OK) {
+                CHECK(!"the joint decision failed");
+                goto end;
+            }
             for (k = 0; k < n; k++) {
                 FmsAssignment as;
                 uint32_t via_sim = 0;
@@ -436,6 +449,7 @@ int main(int argc, char **argv) {
                     goto end;
                 }
                 if (as.action != via_sim) CHECK(as.action == via_sim);
+                if (as.action != joint[robots[k]].action) CHECK(as.action == joint[robots[k]].action);
                 if (n_events < MAX_EVENTS) {
                     record(&ps, robots[k]);
                     events[n_events - 1].action = as.action;
@@ -481,11 +495,11 @@ int main(int argc, char **argv) {
     {
         int i, ok = 0, invalid = 0, other_status = 0;
         FmsMachineState ms[16];
-        uint32_t parts[64], freeb[16], rm[8];
+        uint32_t parts[64], freeb[16], rm[8], dest[8];
         uint8_t busy[8];
-        double dem[8], prod[8];
+        double dem[8], prod[8], free_at[8];
         FmsPlantState s;
-        for (i = 0; i < 3000; i++) {
+        for (i = 0; i < 6000; i++) {
             size_t j;
             FmsAssignment a;
             FmsStatus st;
@@ -501,6 +515,9 @@ int main(int argc, char **argv) {
             for (j = 0; j < info.n_robots; j++) {
                 rm[j] = rnd((uint32_t)info.n_machines);
                 busy[j] = (uint8_t)rnd(2);
+                /* An invalid destination now and then. */
+                dest[j] = rnd((uint32_t)info.n_machines + (rnd(50) == 0));
+                free_at[j] = rnd(28800);
             }
             for (j = 0; j < info.n_products; j++) {
                 dem[j] = rnd(100);
@@ -518,6 +535,9 @@ int main(int argc, char **argv) {
             s.n_robots = info.n_robots;
             s.demand = dem;
             s.produced = prod;
+            /* The optional arrays: reported, or not (NULL). */
+            s.robot_dest = rnd(2) ? dest : NULL;
+            s.robot_free_at = rnd(2) ? free_at : NULL;
             s.n_products = info.n_products;
             st = fms_policy_decide_state(policy, line, &s, rnd((uint32_t)info.n_robots), &a);
             if (st == FMS_OK) {

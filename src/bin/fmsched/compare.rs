@@ -18,8 +18,9 @@ the same failures and orders; the differences are paired per episode and their 9
 pub struct CompareArgs {
     /// The line file (YAML).
     pub line: PathBuf,
-    /// Comma-separated policies: rules, rollout, or *.safetensors files; the first is
-    /// the reference [default: every rule, fcfs-backlog first].
+    /// Comma-separated policies: rules (`rules` for all of them), rollout, or
+    /// *.safetensors files; the first is the reference [default: every rule,
+    /// fcfs-backlog first].
     #[arg(long, short, value_delimiter = ',')]
     pub policies: Vec<String>,
     /// Number of episodes (shifts) per policy.

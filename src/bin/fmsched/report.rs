@@ -24,8 +24,9 @@ pub struct ReportArgs {
     /// Line files, or directories whose *.yaml files are taken (sorted by name).
     #[arg(required = true)]
     pub lines: Vec<PathBuf>,
-    /// Comma-separated policies (rules, rollout, or *.safetensors files that fit every
-    /// line); the first is the reference [default: every rule, fcfs-backlog first].
+    /// Comma-separated policies (rules, `rules` for all of them, rollout, or
+    /// *.safetensors files that fit every line); the first is the reference
+    /// [default: every rule, fcfs-backlog first].
     #[arg(long, short, value_delimiter = ',')]
     pub policies: Vec<String>,
     /// Episodes per line and policy.
@@ -92,7 +93,16 @@ pub(crate) fn policy_names(given: &[String]) -> Result<Vec<String>> {
             ),
         });
     }
-    Ok(given.to_vec())
+    // `rules` stands for every rule, in the order reports list them.
+    let mut out = Vec::with_capacity(given.len());
+    for n in given {
+        if n == "rules" {
+            out.extend(RuleKind::ALL.iter().map(|k| k.name().to_string()));
+        } else {
+            out.push(n.clone());
+        }
+    }
+    Ok(out)
 }
 
 pub fn run(args: ReportArgs) -> Result<()> {
