@@ -221,8 +221,8 @@ impl Policy for Rollout {
                 continue;
             }
             let (mut sum, mut sum2) = (0.0, 0.0);
-            for f in 0..nf {
-                let d = self.score(sim, robot, a, splitmix(key ^ f as u64)) - base_scores[f];
+            for (f, &b) in base_scores.iter().enumerate() {
+                let d = self.score(sim, robot, a, splitmix(key ^ f as u64)) - b;
                 sum += d;
                 sum2 += d * d;
             }

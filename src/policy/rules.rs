@@ -150,9 +150,10 @@ fn workcenter_pick(kind: RuleKind, sim: &Sim, mask: &[bool]) -> Option<(usize, u
             .filter(|&r| sim.awaits(r))
     };
     let dist = |r: usize, j: usize| (ps.robot_machine[r] as i64 - j as i64).unsigned_abs();
-    // (key, machine, robot, action); strictly smaller keys win, so ties go
-    // to the lower machine, then the lower robot.
-    let mut best: Option<((f64, f64, f64), usize, usize, usize)> = None;
+    // (key, robot, action); machines and robots are visited in index order
+    // and strictly smaller keys win, so ties go to the lower machine, then
+    // the lower robot.
+    let mut best: Option<((f64, f64, f64), usize, usize)> = None;
     for j in 0..line.n_machines() {
         if !mask[j * lp1..(j + 1) * lp1].iter().any(|&ok| ok) {
             continue;
@@ -172,7 +173,7 @@ fn workcenter_pick(kind: RuleKind, sim: &Sim, mask: &[bool]) -> Option<(usize, u
                 if best.is_none_or(|(k, ..)| key < k) {
                     // The nearest unassigned pending robot, ties to the lower index.
                     if let Some(r) = robots().min_by_key(|&r| (dist(r, j), r)) {
-                        best = Some((key, j, r, a));
+                        best = Some((key, r, a));
                     }
                 }
             }
@@ -190,14 +191,14 @@ fn workcenter_pick(kind: RuleKind, sim: &Sim, mask: &[bool]) -> Option<(usize, u
                 for r in robots() {
                     let key = (dist(r, j) as f64 * line.travel_s + service, ready, 0.0);
                     if best.is_none_or(|(k, ..)| key < k) {
-                        best = Some((key, j, r, a));
+                        best = Some((key, r, a));
                     }
                 }
             }
             _ => unreachable!("not a workcenter-initiated rule"),
         }
     }
-    best.map(|(_, _, r, a)| (r, a))
+    best.map(|(_, r, a)| (r, a))
 }
 
 impl Policy for Rule {

@@ -66,7 +66,7 @@ pub(crate) enum Choice {
     Rule(RuleKind),
     Neural(NeuralPolicy),
     /// The lookahead planner (`fmsched::policy::rollout`), as configured.
-    Rollout(Rollout),
+    Rollout(Box<Rollout>),
 }
 
 pub(crate) fn known_rules() -> String {
@@ -146,7 +146,7 @@ pub(crate) fn resolve_policy(spec: &str, line: &Line) -> Result<Choice> {
         return Ok(Choice::Rule(kind));
     }
     if spec == "rollout" || spec.starts_with("rollout:") {
-        return planner(spec, line).map(Choice::Rollout);
+        return planner(spec, line).map(|p| Choice::Rollout(Box::new(p)));
     }
     let path = Path::new(spec);
     let looks_like_file = spec.ends_with(".safetensors") || path.is_file();
