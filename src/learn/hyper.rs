@@ -75,7 +75,8 @@ pub struct HyperParams {
     /// Demonstrator whose decisions drive the first `demo_episodes`
     /// episodes and are kept in a demonstration store of their own
     /// ("learning from demonstrations", as DDPGfD and DQfD do): `rollout`,
-    /// the lookahead planner over the line's best rule (`policy::rollout`),
+    /// the lookahead planner over the line's best rule (`policy::rollout`;
+    /// the rule itself where the planner does not beat it on 8 check shifts),
     /// `rollout:RULE` over a named rule, or a dispatching rule's name.
     /// `none` turns demonstrations off.
     pub demo: String,
@@ -410,7 +411,7 @@ impl HyperParams {
     ) -> Option<Box<dyn crate::policy::Policy + Send>> {
         use crate::policy::rollout::{Rollout, DEFAULT_FUTURES, DEFAULT_HORIZON_S};
         if self.demo == "rollout" {
-            return Some(Box::new(Rollout::for_line(line)));
+            return Some(Rollout::teacher_for(line));
         }
         if let Some(base) = self
             .demo

@@ -60,6 +60,31 @@ pub const BASE_SHIFTS: u64 = 16;
 /// Seed of the first of those shifts (apart from the ranges reports use).
 pub const BASE_SEED: u64 = 700_000;
 
+/// Shifts the planner is checked against its base rule on before it
+/// demonstrates ([`Rollout::teacher_for`]).
+pub const CHECK_SHIFTS: u64 = 8;
+/// Seed of the first of those shifts.
+pub const CHECK_SEED: u64 = 710_000;
+
+/// Mean satisfaction of `policy` on `line` over `n` shifts from `seed`.
+fn mean_satisfaction(line: &Arc<Line>, policy: &mut dyn Policy, seed: u64, n: u64) -> f64 {
+    let mut sim = Sim::new(line.clone(), seed);
+    let mut mask = Vec::new();
+    let mut total = 0.0;
+    for i in 0..n {
+        sim.reset(seed + i);
+        policy.reset(seed + i);
+        while !sim.done() {
+            // Rules and the planner never propose an infeasible action.
+            let _ = policy.decide_epoch(&mut Epoch::lenient(&mut sim, &mut mask));
+            sim.advance();
+        }
+        let demand: f64 = sim.plant_state().demand.iter().sum();
+        total += satisfied(&sim) / demand.max(1.0);
+    }
+    total / n as f64
+}
+
 fn splitmix(mut z: u64) -> u64 {
     z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
     z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
@@ -127,32 +152,35 @@ impl Rollout {
     /// `line` over [`BASE_SHIFTS`] shifts from [`BASE_SEED`] (paired; ties
     /// to the earlier rule of [`RuleKind::ALL`]). Deterministic.
     pub fn best_base(line: &Arc<Line>) -> RuleKind {
-        let mut sim = Sim::new(line.clone(), BASE_SEED);
-        let mut mask = Vec::new();
         let mut best = (f64::NEG_INFINITY, RuleKind::FcfsBacklog);
         for kind in RuleKind::ALL {
             if kind == RuleKind::Random {
                 continue;
             }
-            let mut rule = Rule::new(kind);
-            let mut total = 0.0;
-            for i in 0..BASE_SHIFTS {
-                let seed = BASE_SEED + i;
-                sim.reset(seed);
-                rule.reset(seed);
-                while !sim.done() {
-                    // Rules never propose an infeasible action.
-                    let _ = rule.decide_epoch(&mut Epoch::lenient(&mut sim, &mut mask));
-                    sim.advance();
-                }
-                let demand: f64 = sim.plant_state().demand.iter().sum();
-                total += satisfied(&sim) / demand.max(1.0);
-            }
+            let total = mean_satisfaction(line, &mut Rule::new(kind), BASE_SEED, BASE_SHIFTS);
             if total > best.0 {
                 best = (total, kind);
             }
         }
         best.1
+    }
+
+    /// The learners' default demonstrator on `line`: the planner over the
+    /// line's best rule when it beats that rule on [`CHECK_SHIFTS`] shifts
+    /// from [`CHECK_SEED`] (paired), else the rule itself. On some lines the
+    /// look-ahead's end-of-horizon score misleads the planner (a single
+    /// robot on a long, lightly loaded line: `docs/learning.md`), and a
+    /// teacher worse than a rule would only teach the learners that.
+    pub fn teacher_for(line: &Arc<Line>) -> Box<dyn Policy + Send> {
+        let base = Rollout::best_base(line);
+        let mut planner = Rollout::new(base, DEFAULT_HORIZON_S, DEFAULT_FUTURES);
+        let p = mean_satisfaction(line, &mut planner, CHECK_SEED, CHECK_SHIFTS);
+        let r = mean_satisfaction(line, &mut Rule::new(base), CHECK_SEED, CHECK_SHIFTS);
+        if p > r {
+            Box::new(planner)
+        } else {
+            Box::new(Rule::new(base))
+        }
     }
 
     /// The score of `action` for `robot` on the future seeded `future`.
