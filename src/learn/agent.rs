@@ -1,6 +1,6 @@
 //! What every algorithm provides to the trainer, and helpers shared by them.
 
-use super::nets::{masked_argmax, Adam, CResult, MASK_NEG};
+use super::nets::{masked_argmax, one_hot_shaped, read, Adam, CResult, MASK_NEG};
 use super::replay::Batch;
 use candle_core::{Device, Tensor, Var};
 use rand_chacha::ChaCha8Rng;
@@ -62,8 +62,17 @@ pub(crate) trait Learner: Send {
     fn target_actions(&self, batch: &Batch) -> CResult<Vec<Vec<usize>>>;
     /// One gradient update on `batch`.
     fn update(&mut self, batch: &Batch, rng: &mut ChaCha8Rng) -> CResult<Losses>;
-    /// The actor parameters written to the policy file (`actor.*`).
+    /// The critics' part of [`Learner::update`] alone (the benchmark's
+    /// critic step); returns the critic loss. DQN has one network: its
+    /// whole update.
+    fn critic_step(&mut self, batch: &Batch) -> CResult<f32>;
+    /// The actor parameters written to the policy file (`actor.*`), in the
+    /// policy file's layout (copies of the stacked weights).
     fn actor_params(&self) -> Vec<(String, Var)>;
+    /// Set the actor tensor `name` (a name of [`Learner::actor_params`])
+    /// from data in the policy file's layout; false when no tensor has that
+    /// name. (Transfer learning: `actor_params` returns copies.)
+    fn set_actor_param(&mut self, name: &str, data: &[f32]) -> CResult<bool>;
     /// Every network parameter, online and target, by unique name.
     fn all_params(&self) -> Vec<(String, Var)>;
     /// The optimizers.
@@ -161,18 +170,6 @@ pub(crate) fn imitating(h: &super::hyper::HyperParams) -> bool {
     h.bc_weight > 0.0 && h.demo != "none"
 }
 
-/// The actor's Q term, `-mean(Q)`; while imitating divided by `mean |Q|`
-/// (detached), as TD3+BC does, so that the imitation weight means the same
-/// whatever the scale of the returns.
-pub(crate) fn q_term(qa: &Tensor, normalise: bool) -> CResult<Tensor> {
-    let q = qa.mean_all()?.neg()?;
-    if !normalise {
-        return Ok(q);
-    }
-    let scale = scalar(&qa.abs()?.mean_all()?)?.max(1e-6);
-    q.affine(1.0 / scale as f64, 0.0)
-}
-
 /// `weight` times the mean of the per-row losses `[n, 1]` over the rows whose
 /// flag is 1; `None` (and `per_row` is not computed) when no row is flagged.
 fn flagged_mean(
@@ -186,27 +183,6 @@ fn flagged_mean(
     }
     let l = per_row()?.mul(&t2(flags, flags.len(), 1)?)?;
     Ok(Some(l.sum_all()?.affine(weight / n_demo as f64, 0.0)?))
-}
-
-/// Imitation of the demonstrated actions: the cross-entropy of the masked
-/// logits `out [n, a]` at the stored actions, averaged over the rows whose
-/// flag is 1 and multiplied by `weight`. `None` when no row is flagged.
-pub(crate) fn imitation_ce(
-    out: &Tensor,
-    mneg: &Tensor,
-    act: &[usize],
-    flags: &[f32],
-    weight: f64,
-) -> CResult<Option<Tensor>> {
-    flagged_mean(flags, weight, || {
-        let z = out.add(mneg)?;
-        let m = z.max_keepdim(1)?.detach();
-        let lse = z.broadcast_sub(&m)?.exp()?.sum_keepdim(1)?.log()?.add(&m)?;
-        let picked = z
-            .mul(&super::nets::one_hot(act, out.dim(1)?)?)?
-            .sum_keepdim(1)?;
-        lse.sub(&picked)
-    })
 }
 
 /// DQfD's large-margin loss on the demonstrated rows of `q [n, a]`:
@@ -230,4 +206,158 @@ pub(crate) fn imitation_margin(
         let qe = q.mul(&super::nets::one_hot(act, a)?)?.sum_keepdim(1)?;
         best.sub(&qe)
     })
+}
+
+/// `[n, w]` rows of the concatenated fields: row `r` is `parts[0][r], parts[1][r], ..`
+/// where part `i` has `widths[i]` values per row.
+pub(crate) fn rows(n: usize, parts: &[(&[f32], usize)]) -> CResult<Tensor> {
+    let w: usize = parts.iter().map(|p| p.1).sum();
+    let mut v = Vec::with_capacity(n * w);
+    for r in 0..n {
+        for &(p, pw) in parts {
+            v.extend_from_slice(&p[r * pw..(r + 1) * pw]);
+        }
+    }
+    Tensor::from_vec(v, (n, w), &Device::Cpu)
+}
+
+/// Per-agent `[n, w]` blocks stacked as `[c, n, w]`.
+pub(crate) fn stack3(blocks: &[Vec<f32>], n: usize, w: usize) -> CResult<Tensor> {
+    Tensor::from_vec(blocks.concat(), (blocks.len(), n, w), &Device::Cpu)
+}
+
+/// 0 for feasible, [`MASK_NEG`] for infeasible, `[c, n, a]` from per-agent
+/// 0/1 masks.
+pub(crate) fn mask_neg3(masks: &[Vec<f32>], n: usize, a: usize) -> CResult<Tensor> {
+    let v: Vec<f32> = masks
+        .iter()
+        .flatten()
+        .map(|&m| if m > 0.5 { 0.0 } else { MASK_NEG })
+        .collect();
+    Tensor::from_vec(v, (masks.len(), n, a), &Device::Cpu)
+}
+
+/// The masked argmax of every row of agent `k`'s block of `values [c, n, a]`
+/// under `masks[k]`.
+pub(crate) fn argmax3(
+    values: &Tensor,
+    masks: &[Vec<f32>],
+    n: usize,
+    a: usize,
+) -> CResult<Vec<Vec<usize>>> {
+    read(&values.contiguous()?, |v| {
+        masks
+            .iter()
+            .enumerate()
+            .map(|(k, m)| {
+                (0..n)
+                    .map(|r| {
+                        let o = (k * n + r) * a;
+                        masked_argmax(&v[o..o + a], |i| m[r * a + i] > 0.5)
+                    })
+                    .collect()
+            })
+            .collect()
+    })
+}
+
+/// The sum over the `c` critics of the actor's Q term `-mean(Q_k)` of `qa
+/// [c, n, 1]`; while imitating each divided by its `mean |Q_k|` (a constant),
+/// as TD3+BC does, so that the imitation weight means the same whatever the
+/// scale of the returns.
+pub(crate) fn q_terms(qa: &Tensor, normalise: bool) -> CResult<Tensor> {
+    let (c, n, _) = qa.dims3()?;
+    let coef: Vec<f32> = if normalise {
+        read(qa, |q| {
+            q.chunks(n)
+                .map(|qk| {
+                    let s = qk.iter().map(|x| x.abs()).sum::<f32>() / n as f32;
+                    -1.0 / (n as f32 * s.max(1e-6))
+                })
+                .collect()
+        })?
+    } else {
+        vec![-1.0 / n as f32; c]
+    };
+    qa.broadcast_mul(&Tensor::from_vec(coef, (c, 1, 1), &Device::Cpu)?)?
+        .sum_all()
+}
+
+/// The sum over agents (heads) `k` of the actor's terms on its outputs `out
+/// [c, n, a]`: the imitation cross-entropy at the stored actions over the
+/// rows flagged as demonstrations (mean over them, times `bc_weight`, while
+/// imitating), `actor_reg` times the sum of squared outputs over `reg_div`,
+/// and the no-idle hinge ([`wait_hinge`]). `None` when no term applies.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn policy_terms(
+    out: &Tensor,
+    mneg: &Tensor,
+    masks: &[Vec<f32>],
+    acts: &[Vec<usize>],
+    demos: &[Vec<f32>],
+    h: &super::hyper::HyperParams,
+    reg_div: f64,
+) -> CResult<Option<Tensor>> {
+    let (c, n, a) = out.dims3()?;
+    let mut terms: Vec<Tensor> = Vec::new();
+    if imitating(h) {
+        let mut w = vec![0.0f32; c * n];
+        let mut any = false;
+        for (k, flags) in demos.iter().enumerate() {
+            let n_demo: f32 = flags.iter().sum();
+            if n_demo >= 0.5 {
+                any = true;
+                let f = (h.bc_weight / n_demo as f64) as f32;
+                for (wr, &fl) in w[k * n..(k + 1) * n].iter_mut().zip(flags) {
+                    *wr = fl * f;
+                }
+            }
+        }
+        if any {
+            let z = out.add(mneg)?;
+            let m = z.max_keepdim(2)?.detach();
+            let lse = z.broadcast_sub(&m)?.exp()?.sum_keepdim(2)?.log()?.add(&m)?;
+            let idx: Vec<usize> = acts.concat();
+            let picked = z
+                .mul(&one_hot_shaped(&idx, a, &[c, n, a])?)?
+                .sum_keepdim(2)?;
+            let wt = Tensor::from_vec(w, (c, n, 1), &Device::Cpu)?;
+            terms.push(lse.sub(&picked)?.mul(&wt)?.sum_all()?);
+        }
+    }
+    if h.actor_reg > 0.0 {
+        terms.push(out.sqr()?.sum_all()?.affine(h.actor_reg / reg_div, 0.0)?);
+    }
+    let excl: Vec<f32> = masks
+        .iter()
+        .flat_map(|m| (0..n).map(move |r| 1.0 - m[r * a + a - 1]))
+        .collect();
+    if excl.iter().any(|&x| x != 0.0) {
+        let best = out.add(mneg)?.max_keepdim(2)?.detach();
+        let wv = out.narrow(2, a - 1, 1)?;
+        let hh = wv
+            .sub(&best)?
+            .affine(1.0, 1.0)?
+            .relu()?
+            .mul(&Tensor::from_vec(excl, (c, n, 1), &Device::Cpu)?)?;
+        terms.push(hh.sum_all()?.affine(1.0 / n as f64, 0.0)?);
+    }
+    let mut it = terms.into_iter();
+    let Some(first) = it.next() else {
+        return Ok(None);
+    };
+    it.try_fold(first, |acc, t| acc.add(&t)).map(Some)
+}
+
+/// The gradients of `vars` in `grads`, zero where missing.
+pub(crate) fn grads_of<'a>(
+    vars: &[(Var, super::nets::Seg)],
+    grads: &'a candle_core::backprop::GradStore,
+) -> Vec<super::nets::Grad<'a>> {
+    vars.iter()
+        .map(|(v, _)| match grads.get(v.as_tensor()) {
+            Some(g) => super::nets::Grad::T(g),
+            None => super::nets::Grad::Zero,
+        })
+        .collect()
 }

@@ -82,16 +82,11 @@ impl TensorSet {
         Ok(())
     }
 
+    /// An optimizer's moments, each one flat tensor over its parameters in
+    /// order (`opt.{name}.m`, `opt.{name}.v`).
     pub(crate) fn put_adam(&mut self, opt: &Adam) {
-        for (i, (name, v)) in opt.vars.iter().enumerate() {
-            let shape = v.dims().to_vec();
-            self.put(
-                format!("opt.{}.{name}.m", opt.name),
-                shape.clone(),
-                &opt.m[i],
-            );
-            self.put(format!("opt.{}.{name}.v", opt.name), shape, &opt.v[i]);
-        }
+        self.put(format!("opt.{}.m", opt.name), vec![opt.m.len()], &opt.m);
+        self.put(format!("opt.{}.v", opt.name), vec![opt.v.len()], &opt.v);
     }
 
     /// Serialise with `meta` as the single metadata entry `key`.
@@ -162,6 +157,16 @@ impl Loaded {
 
     /// Take tensor `name`, checking its shape.
     pub(crate) fn take(&mut self, name: &str, shape: &[usize]) -> Result<Vec<f32>> {
+        if !self.tensors.contains_key(name) {
+            if let Some(old) = self.old_layout() {
+                return Err(self.err(format!(
+                    "has the per-agent network layout of earlier fmsched versions (tensor {old}: one \
+                     network and one optimizer per agent); this version stacks the agents' weights \
+                     (tensor {name}) and cannot continue that run. Start it afresh; its \
+                     policy.safetensors still loads and can seed a new run with --init"
+                )));
+            }
+        }
         let (s, d) = self
             .tensors
             .remove(name)
@@ -178,16 +183,20 @@ impl Loaded {
     }
 
     pub(crate) fn load_adam(&mut self, opt: &mut Adam, t: u64) -> Result<()> {
-        for i in 0..opt.vars.len() {
-            let (name, v) = &opt.vars[i];
-            let shape = v.dims().to_vec();
-            let mname = format!("opt.{}.{name}.m", opt.name);
-            let vname = format!("opt.{}.{name}.v", opt.name);
-            opt.m[i] = self.take(&mname, &shape)?;
-            opt.v[i] = self.take(&vname, &shape)?;
-        }
+        let n = opt.m.len();
+        opt.m = self.take(&format!("opt.{}.m", opt.name), &[n])?;
+        opt.v = self.take(&format!("opt.{}.v", opt.name), &[n])?;
         opt.t = t;
         Ok(())
+    }
+
+    /// Whether the file holds the per-agent networks of fmsched before the
+    /// batched ones (one `actor.{k}.l1.weight` per agent, one optimizer per
+    /// network).
+    fn old_layout(&self) -> Option<&str> {
+        self.tensors.keys().map(String::as_str).find(|n| {
+            n.starts_with("actor.") || n.starts_with("target_actor.") || n.starts_with("critic.")
+        })
     }
 
     pub(crate) fn str(&self, key: &str) -> Result<&str> {
@@ -202,5 +211,69 @@ impl Loaded {
             .get(key)
             .and_then(|v| v.as_str().and_then(|s| s.parse().ok()).or(v.as_u64()))
             .ok_or_else(|| self.err(format!("metadata {key} is missing or not an integer")))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::trainer::{Trainer, CHECKPOINT_KEY};
+    use super::super::{Algo, HyperParams};
+    use super::*;
+    use crate::env::ObsLayout;
+    use std::sync::Arc;
+
+    /// A checkpoint of the per-agent layout (one `actor.{k}` network and
+    /// one optimizer per agent) is refused with an error that says why.
+    #[test]
+    fn an_old_layout_checkpoint_is_refused_with_the_reason() {
+        let path = concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/examples/lines/paper-case-study.yaml"
+        );
+        let line = Arc::new(crate::config::load_line(Path::new(path)).unwrap());
+        let h = HyperParams {
+            demo: "none".into(),
+            hidden: vec![8, 8],
+            demand_hidden: 4,
+            ..HyperParams::default()
+        };
+        let mut t = Trainer::new(&line, Algo::ModifiedMaddpg, ObsLayout::Extended, &h, 3).unwrap();
+        let bytes = t.checkpoint_bytes().unwrap();
+        let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+        let (_, md) = safetensors::SafeTensors::read_metadata(&bytes).unwrap();
+        let meta: Value =
+            serde_json::from_str(md.metadata().as_ref().unwrap().get(CHECKPOINT_KEY).unwrap())
+                .unwrap();
+        // The same run's file as the per-agent code wrote it: its names.
+        let mut old = TensorSet::default();
+        for (name, view) in st.tensors() {
+            let data: Vec<f32> = view
+                .data()
+                .chunks_exact(4)
+                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+                .collect();
+            let name = if name.starts_with("stack.") {
+                name.replace("stack.actor.l1.w", "actor.0.l1.weight")
+                    .replace("stack.", "old.")
+            } else {
+                name
+            };
+            old.put(name, view.shape().to_vec(), &data);
+        }
+        let dir = std::env::temp_dir().join(format!("fmsched-ckpt-layout-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let file = dir.join("checkpoint.safetensors");
+        write_atomic(&file, &old.serialize(CHECKPOINT_KEY, &meta).unwrap()).unwrap();
+        let e = t
+            .restore(&file)
+            .expect_err("the old layout is refused")
+            .to_string();
+        assert!(e.contains("per-agent network layout"), "{e}");
+        assert!(e.contains("actor.0.l1.weight"), "{e}");
+        assert!(e.contains("Start it afresh"), "{e}");
+        // The new layout restores.
+        write_atomic(&file, &bytes).unwrap();
+        t.restore(&file).unwrap();
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -13,8 +13,9 @@ use super::agent::{
 /// DQfD's margin between a demonstrated action and the others, in units of
 /// the scaled return.
 const DQFD_MARGIN: f32 = 0.1;
+use super::agent::grads_of;
 use super::hyper::HyperParams;
-use super::nets::{hard_update, one_hot, soft_update, Adam, CResult, Mlp};
+use super::nets::{draw_mlp, hard_update, one_hot, soft_update, Adam, CResult, SMlp};
 use super::replay::Batch;
 use candle_core::{Tensor, Var};
 use rand_chacha::ChaCha8Rng;
@@ -22,21 +23,26 @@ use rand_chacha::ChaCha8Rng;
 pub(crate) struct Dqn {
     dims: Dims,
     h: HyperParams,
-    net: Mlp,
-    target: Mlp,
+    net: SMlp,
+    target: SMlp,
     opt: Adam,
 }
 
 impl Dqn {
     pub(crate) fn new(dims: Dims, h: &HyperParams, rng: &mut ChaCha8Rng) -> CResult<Dqn> {
-        let net = Mlp::new(dims.k + dims.o, &h.hidden, dims.a, rng)?;
+        let net = SMlp::from_draws(&[draw_mlp(dims.k + dims.o, &h.hidden, dims.a, rng)])?;
         Ok(Dqn {
             dims,
             h: h.clone(),
             target: net.deep_clone()?,
-            opt: Adam::new("actor.0", net.params("actor.0"), h.actor_lr, h.grad_clip),
+            opt: Adam::new("stack.actor", net.opt_parts(), 1, h.actor_lr, h.grad_clip),
             net,
         })
+    }
+
+    /// Q values `[rows, a]` of `net` on rows `[rows, k + o]`.
+    fn q(net: &SMlp, rows: &Tensor, detach: bool) -> CResult<Tensor> {
+        net.forward(&rows.unsqueeze(0)?, detach)?.squeeze(0)
     }
 
     /// Rows `[one-hot k, o_k]` for every robot k, robot-major: `[k * n, k + o]`.
@@ -73,17 +79,14 @@ impl Learner for Dqn {
         let mut x = vec![0.0f32; dm.k + dm.o];
         x[robot] = 1.0;
         x[dm.k..].copy_from_slice(&obs_all[robot * dm.o..(robot + 1) * dm.o]);
-        self.net
-            .forward(&t2(&x, 1, dm.k + dm.o)?)?
-            .flatten_all()?
-            .to_vec1::<f32>()
+        self.net.forward_one(0, &x)
     }
 
     fn target_actions(&self, b: &Batch) -> CResult<Vec<Vec<usize>>> {
         let dm = self.dims;
         let nx = self.rows(b.n, &b.next_obs)?;
         let next_mask: Vec<f32> = b.next_mask.concat();
-        let best = masked_argmax_rows(&self.net.forward(&nx)?, &next_mask, dm.a)?;
+        let best = masked_argmax_rows(&Self::q(&self.net, &nx, true)?, &next_mask, dm.a)?;
         Ok(best.chunks(b.n).map(<[usize]>::to_vec).collect())
     }
 
@@ -96,15 +99,13 @@ impl Learner for Dqn {
         let r = Tensor::cat(&vec![r; dm.k], 0)?;
         let disc = Tensor::cat(&vec![disc; dm.k], 0)?;
         let best: Vec<usize> = self.target_actions(b)?.concat();
-        let q_next = self
-            .target
-            .forward(&nx)?
+        let q_next = Self::q(&self.target, &nx, true)?
             .mul(&one_hot(&best, dm.a)?)?
             .sum_keepdim(1)?
             .detach();
         let y = r.add(&q_next.mul(&disc)?)?.detach();
         let acts: Vec<usize> = b.act.concat();
-        let q_all = self.net.forward(&x)?;
+        let q_all = Self::q(&self.net, &x, false)?;
         let q = q_all.mul(&one_hot(&acts, dm.a)?)?.sum_keepdim(1)?;
         let mut loss = q.sub(&y)?.sqr()?.mean_all()?;
         let l = scalar(&loss)?;
@@ -121,7 +122,9 @@ impl Learner for Dqn {
                 loss = loss.add(&j)?;
             }
         }
-        self.opt.step(&loss.backward()?)?;
+        let grads = loss.backward()?;
+        let parts = self.opt.vars.clone();
+        self.opt.step(&grads_of(&parts, &grads))?;
         soft_update(&self.net.params("q"), &self.target.params("q"), self.h.tau)?;
         Ok(Losses {
             critic: l,
@@ -129,13 +132,27 @@ impl Learner for Dqn {
         })
     }
 
+    fn critic_step(&mut self, b: &Batch) -> CResult<f32> {
+        let mut rng = <ChaCha8Rng as rand::SeedableRng>::seed_from_u64(0);
+        Ok(self.update(b, &mut rng)?.critic)
+    }
+
     fn actor_params(&self) -> Vec<(String, Var)> {
-        self.net.params("actor.0")
+        self.net
+            .export(0, "actor.0")
+            .expect("the network's stack holds its agent")
+    }
+
+    fn set_actor_param(&mut self, name: &str, data: &[f32]) -> CResult<bool> {
+        match name.strip_prefix("actor.0.") {
+            Some(tail) => self.net.import(0, tail, data),
+            None => Ok(false),
+        }
     }
 
     fn all_params(&self) -> Vec<(String, Var)> {
-        let mut out = self.net.params("actor.0");
-        out.extend(self.target.params("target_actor.0"));
+        let mut out = self.net.params("stack.actor");
+        out.extend(self.target.params("stack.target_actor"));
         out
     }
 

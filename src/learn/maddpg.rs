@@ -11,19 +11,25 @@
 //! argmax of the target actor `mu'_j(o'_j)` under the stored next-state
 //! masks. Actor: `a_k` is the masked straight-through Gumbel-softmax of
 //! `mu_k(o_k)`, the other robots keep their stored actions, and the loss
-//! `-Q_k(x, d, a)` is back-propagated through the critic into the actor;
-//! only the actor's optimizer steps.
+//! `-Q_k(x, d, a)` is back-propagated through the (updated) critic into the
+//! actor; only the actor's optimizer steps.
+//!
+//! The K agents are batched (see `nets`): every critic steps at once, then
+//! every actor. Agent `k`'s losses involve only its own networks (the other
+//! robots' actions are the stored ones), so this is the per-agent sequence
+//! of the paper, with the Gumbel noise drawn in the same order.
 
 use super::agent::{
-    imitating, imitation_ce, mask_neg, masked_argmax_rows, pick, q_term, reward_discount, scalar,
-    t2, wait_hinge, Dims, Learner, Losses, Shape,
+    argmax3, grads_of, imitating, mask_neg3, pick, policy_terms, q_terms, rows, scalar, stack3,
+    Dims, Learner, Losses, Shape,
 };
 use super::hyper::HyperParams;
 use super::nets::{
-    hard_update, one_hot, soft_update, st_gumbel_softmax, Adam, CResult, Critic, Mlp,
+    draw_critic, draw_mlp, hard_update, soft_update, st_gumbel_softmax, Adam, CResult, Grad,
+    SCritic, SMlp,
 };
 use super::replay::Batch;
-use candle_core::{Tensor, Var};
+use candle_core::{Device, Tensor, Var};
 use rand_chacha::ChaCha8Rng;
 
 /// The agents of (modified) MADDPG.
@@ -31,12 +37,20 @@ pub(crate) struct Maddpg {
     dims: Dims,
     modified: bool,
     h: HyperParams,
-    actors: Vec<Mlp>,
-    target_actors: Vec<Mlp>,
-    critics: Vec<Critic>,
-    target_critics: Vec<Critic>,
-    actor_opt: Vec<Adam>,
-    critic_opt: Vec<Adam>,
+    actors: SMlp,
+    target_actors: SMlp,
+    critics: SCritic,
+    target_critics: SCritic,
+    actor_opt: Adam,
+    critic_opt: Adam,
+}
+
+/// The critic step's inputs: `x`, `d` at the batch's states and next states.
+pub(crate) struct Inputs {
+    pub(crate) x: Tensor,
+    pub(crate) d: Tensor,
+    pub(crate) nx: Tensor,
+    pub(crate) nd: Tensor,
 }
 
 impl Maddpg {
@@ -49,66 +63,144 @@ impl Maddpg {
         let n_x = dims.s + dims.k * dims.o + if modified { 0 } else { dims.d };
         let n_xa = n_x + dims.k * dims.a;
         let n_d = if modified { dims.d } else { 0 };
-        let mut actors = Vec::new();
-        let mut critics = Vec::new();
+        // The per-agent networks' drawing order: actor k, critic k, ...
+        let mut actor_draws = Vec::new();
+        let mut critic_draws = Vec::new();
         for _ in 0..dims.k {
-            actors.push(Mlp::new(dims.o, &h.hidden, dims.a, rng)?);
-            critics.push(Critic::new(n_xa, n_d, &h.hidden, h.demand_hidden, rng)?);
+            actor_draws.push(draw_mlp(dims.o, &h.hidden, dims.a, rng));
+            critic_draws.push(draw_critic(n_xa, n_d, &h.hidden, h.demand_hidden, rng));
         }
-        let target_actors = actors.iter().map(Mlp::deep_clone).collect::<CResult<_>>()?;
-        let target_critics = critics
-            .iter()
-            .map(Critic::deep_clone)
-            .collect::<CResult<_>>()?;
-        let actor_opt = actors
-            .iter()
-            .enumerate()
-            .map(|(k, a)| {
-                Adam::new(
-                    &format!("actor.{k}"),
-                    a.params(&format!("actor.{k}")),
-                    h.actor_lr,
-                    h.grad_clip,
-                )
-            })
-            .collect();
-        let critic_opt = critics
-            .iter()
-            .enumerate()
-            .map(|(k, c)| {
-                Adam::new(
-                    &format!("critic.{k}"),
-                    c.params(&format!("critic.{k}")),
-                    h.critic_lr,
-                    h.grad_clip,
-                )
-            })
-            .collect();
+        let actors = SMlp::from_draws(&actor_draws)?;
+        let critics = SCritic::from_draws(&critic_draws, n_x, dims.k, dims.a)?;
+        let actor_opt = Adam::new(
+            "actors",
+            actors.opt_parts(),
+            dims.k,
+            h.actor_lr,
+            h.grad_clip,
+        );
+        let critic_opt = Adam::new(
+            "critics",
+            critics.opt_parts(),
+            dims.k,
+            h.critic_lr,
+            h.grad_clip,
+        );
         Ok(Maddpg {
             dims,
             modified,
             h: h.clone(),
+            target_actors: actors.deep_clone()?,
+            target_critics: critics.deep_clone()?,
             actors,
-            target_actors,
             critics,
-            target_critics,
             actor_opt,
             critic_opt,
         })
     }
 
-    /// `x = [s, o_1..o_K, (d)]` for `n` rows.
+    /// `x = [s, o_1..o_K, (d)]` and `d` for `n` rows.
     fn x(&self, n: usize, s: &[f32], obs: &[Vec<f32>], d: &[f32]) -> CResult<(Tensor, Tensor)> {
         let dm = self.dims;
-        let mut parts = vec![t2(s, n, dm.s)?];
-        for o in obs {
-            parts.push(t2(o, n, dm.o)?);
-        }
-        let dt = t2(d, n, dm.d)?;
+        let mut parts: Vec<(&[f32], usize)> = vec![(s, dm.s)];
+        parts.extend(obs.iter().map(|o| (o.as_slice(), dm.o)));
         if !self.modified {
-            parts.push(dt.clone());
+            parts.push((d, dm.d));
         }
-        Ok((Tensor::cat(&parts, 1)?, dt))
+        Ok((
+            rows(n, &parts)?,
+            Tensor::from_slice(d, (n, dm.d), &Device::Cpu)?,
+        ))
+    }
+
+    pub(crate) fn inputs(&self, b: &Batch) -> CResult<Inputs> {
+        let (x, d) = self.x(b.n, &b.s, &b.obs, &b.d)?;
+        let (nx, nd) = self.x(b.n, &b.next_s, &b.next_obs, &b.next_d)?;
+        Ok(Inputs { x, d, nx, nd })
+    }
+
+    /// The demand layer's pre-activations as a tensor (`None` without it).
+    fn demand_tensor(&self, d: &Tensor) -> CResult<Option<Tensor>> {
+        let n = d.dim(0)?;
+        match (&self.critics.demand, self.critics.demand_pre(d)?) {
+            (Some(dl), Some(v)) => Ok(Some(Tensor::from_vec(v, (dl.c, n, dl.h), &Device::Cpu)?)),
+            _ => Ok(None),
+        }
+    }
+
+    /// Every critic's step on `b`; returns the mean critic loss.
+    pub(crate) fn critic_step_on(&mut self, b: &Batch, inp: &Inputs) -> CResult<f32> {
+        let dm = self.dims;
+        let n = b.n;
+        let next_acts = self.target_actions(b)?;
+        let q_next = self.target_critics.values(&inp.nx, &inp.nd, &next_acts)?;
+        let scale = self.h.reward_scale as f32;
+        let y: Vec<f32> = (0..dm.k * n)
+            .map(|i| {
+                let r = i % n;
+                b.reward[r] * scale + q_next[i] * b.discount[r]
+            })
+            .collect();
+        let first = &self.critics.first;
+        let z = first.pre(&inp.x, &b.act, |_, _| false)?;
+        let zd = self.critics.demand_pre(&inp.d)?;
+        let (loss, gz, gzd, rest) = self.critics.sq_error_grads(&z, zd.as_deref(), &y, n)?;
+        let (gw1, gb1) = first.grad(&inp.x, &b.act, |_, _| false, &gz)?;
+        let gd = match (&self.critics.demand, &gzd) {
+            (Some(dl), Some(g)) => Some(dl.grad(&inp.d, &[], |_, _| true, g)?),
+            _ => None,
+        };
+        let mut gs = vec![Grad::S(&gw1), Grad::S(&gb1)];
+        if let Some((w, b)) = &gd {
+            gs.push(Grad::S(w));
+            gs.push(Grad::S(b));
+        }
+        for (w, b) in &rest {
+            gs.push(Grad::S(w));
+            gs.push(Grad::S(b));
+        }
+        let lv = loss / dm.k as f32;
+        self.critic_opt.step(&gs)?;
+        Ok(lv)
+    }
+
+    /// Every actor's step through its (updated) critic; returns the mean
+    /// actor loss.
+    fn actor_step_on(&mut self, b: &Batch, inp: &Inputs, rng: &mut ChaCha8Rng) -> CResult<f32> {
+        let dm = self.dims;
+        let n = b.n;
+        let obs = stack3(&b.obs, n, dm.o)?;
+        let logits = self.actors.forward(&obs, false)?;
+        let mneg = mask_neg3(&b.mask, n, dm.a)?;
+        let ak = st_gumbel_softmax(&logits, &mneg, self.h.gumbel_temp, rng)?;
+        let first = &self.critics.first;
+        // Critic k sees robot k's relaxed action and the others' stored ones.
+        let zc = Tensor::from_vec(
+            first.pre(&inp.x, &b.act, |j, k| j == k)?,
+            (dm.k, n, first.h),
+            &Device::Cpu,
+        )?;
+        let soft = first.soft_rows(|k| vec![k])?;
+        let z = zc.add(&ak.matmul(&soft)?)?;
+        let zd = self.demand_tensor(&inp.d)?;
+        let qa = self.critics.forward_from(&z, zd.as_ref(), true)?;
+        let mut loss = q_terms(&qa, imitating(&self.h))?;
+        if let Some(t) = policy_terms(
+            &logits,
+            &mneg,
+            &b.mask,
+            &b.act,
+            &b.demo,
+            &self.h,
+            (n * dm.a) as f64,
+        )? {
+            loss = loss.add(&t)?;
+        }
+        let lv = scalar(&loss)? / dm.k as f32;
+        let grads = loss.backward()?;
+        let parts = self.actor_opt.vars.clone();
+        self.actor_opt.step(&grads_of(&parts, &grads))?;
+        Ok(lv)
     }
 }
 
@@ -131,145 +223,79 @@ impl Learner for Maddpg {
 
     fn actor_output(&self, robot: usize, obs_all: &[f32]) -> CResult<Vec<f32>> {
         let o = self.dims.o;
-        let x = t2(&obs_all[robot * o..(robot + 1) * o], 1, o)?;
-        self.actors[robot]
-            .forward(&x)?
-            .flatten_all()?
-            .to_vec1::<f32>()
+        self.actors
+            .forward_one(robot, &obs_all[robot * o..(robot + 1) * o])
     }
 
     fn target_actions(&self, b: &Batch) -> CResult<Vec<Vec<usize>>> {
         let dm = self.dims;
-        (0..dm.k)
-            .map(|j| {
-                let l = self.target_actors[j].forward(&t2(&b.next_obs[j], b.n, dm.o)?)?;
-                masked_argmax_rows(&l, &b.next_mask[j], dm.a)
+        let l = self
+            .target_actors
+            .forward_plain(&stack3(&b.next_obs, b.n, dm.o)?)?;
+        argmax3(&l, &b.next_mask, b.n, dm.a)
+    }
+
+    fn update(&mut self, b: &Batch, rng: &mut ChaCha8Rng) -> CResult<Losses> {
+        let inp = self.inputs(b)?;
+        let critic = self.critic_step_on(b, &inp)?;
+        let actor = self.actor_step_on(b, &inp, rng)?;
+        let tau = self.h.tau;
+        soft_update(
+            &self.actors.params("a"),
+            &self.target_actors.params("a"),
+            tau,
+        )?;
+        soft_update(
+            &self.critics.params("c"),
+            &self.target_critics.params("c"),
+            tau,
+        )?;
+        Ok(Losses { critic, actor })
+    }
+
+    fn critic_step(&mut self, b: &Batch) -> CResult<f32> {
+        let inp = self.inputs(b)?;
+        self.critic_step_on(b, &inp)
+    }
+
+    fn actor_params(&self) -> Vec<(String, Var)> {
+        (0..self.dims.k)
+            .flat_map(|k| {
+                self.actors
+                    .export(k, &format!("actor.{k}"))
+                    .expect("the actors' stacks hold every agent")
             })
             .collect()
     }
 
-    fn update(&mut self, b: &Batch, rng: &mut ChaCha8Rng) -> CResult<Losses> {
-        let dm = self.dims;
-        let n = b.n;
-        let (x, d) = self.x(n, &b.s, &b.obs, &b.d)?;
-        let (nx, nd) = self.x(n, &b.next_s, &b.next_obs, &b.next_d)?;
-        let (r, disc) = reward_discount(b, self.h.reward_scale)?;
-        let acts: Vec<Tensor> = b
-            .act
-            .iter()
-            .map(|a| one_hot(a, dm.a))
-            .collect::<CResult<_>>()?;
-        let next_acts: Vec<Tensor> = self
-            .target_actions(b)?
-            .iter()
-            .map(|idx| one_hot(idx, dm.a))
-            .collect::<CResult<_>>()?;
-        let mut nxa_parts = vec![nx];
-        nxa_parts.extend(next_acts);
-        let nxa = Tensor::cat(&nxa_parts, 1)?;
-        let mut xa_parts = vec![x.clone()];
-        xa_parts.extend(acts.iter().cloned());
-        let xa = Tensor::cat(&xa_parts, 1)?;
-        let mut losses = Losses::default();
-        for k in 0..dm.k {
-            // Critic.
-            let q_next = self.target_critics[k].forward(&nxa, &nd)?.detach();
-            let y = r.add(&q_next.mul(&disc)?)?.detach();
-            let q = self.critics[k].forward(&xa, &d)?;
-            let loss = q.sub(&y)?.sqr()?.mean_all()?;
-            losses.critic += scalar(&loss)? / dm.k as f32;
-            self.critic_opt[k].step(&loss.backward()?)?;
-            // Actor, through the (updated) critic.
-            let obs_k = t2(&b.obs[k], n, dm.o)?;
-            let logits = self.actors[k].forward(&obs_k)?;
-            let mneg = mask_neg(&b.mask[k], n, dm.a)?;
-            let ak = st_gumbel_softmax(&logits, &mneg, self.h.gumbel_temp, rng)?;
-            let mut parts = vec![x.clone()];
-            for (j, a) in acts.iter().enumerate() {
-                parts.push(if j == k { ak.clone() } else { a.clone() });
-            }
-            let xa_pi = Tensor::cat(&parts, 1)?;
-            let qa = self.critics[k].forward(&xa_pi, &d)?;
-            let mut aloss = q_term(&qa, imitating(&self.h))?;
-            if imitating(&self.h) {
-                if let Some(bc) =
-                    imitation_ce(&logits, &mneg, &b.act[k], &b.demo[k], self.h.bc_weight)?
-                {
-                    aloss = aloss.add(&bc)?;
-                }
-            }
-            if self.h.actor_reg > 0.0 {
-                aloss = aloss.add(&logits.sqr()?.mean_all()?.affine(self.h.actor_reg, 0.0)?)?;
-            }
-            if let Some(h) = wait_hinge(&logits, &b.mask[k], n, dm.a)? {
-                aloss = aloss.add(&h)?;
-            }
-            losses.actor += scalar(&aloss)? / dm.k as f32;
-            self.actor_opt[k].step(&aloss.backward()?)?;
+    fn set_actor_param(&mut self, name: &str, data: &[f32]) -> CResult<bool> {
+        let Some((k, tail)) = name.strip_prefix("actor.").and_then(|r| r.split_once('.')) else {
+            return Ok(false);
+        };
+        match k.parse::<usize>() {
+            Ok(k) if k < self.dims.k => self.actors.import(k, tail, data),
+            _ => Ok(false),
         }
-        for k in 0..dm.k {
-            let p = format!("actor.{k}");
-            soft_update(
-                &self.actors[k].params(&p),
-                &self.target_actors[k].params(&p),
-                self.h.tau,
-            )?;
-            let p = format!("critic.{k}");
-            soft_update(
-                &self.critics[k].params(&p),
-                &self.target_critics[k].params(&p),
-                self.h.tau,
-            )?;
-        }
-        Ok(losses)
-    }
-
-    fn actor_params(&self) -> Vec<(String, Var)> {
-        self.actors
-            .iter()
-            .enumerate()
-            .flat_map(|(k, a)| a.params(&format!("actor.{k}")))
-            .collect()
     }
 
     fn all_params(&self) -> Vec<(String, Var)> {
-        let mut out = Vec::new();
-        for k in 0..self.dims.k {
-            out.extend(self.actors[k].params(&format!("actor.{k}")));
-            out.extend(self.target_actors[k].params(&format!("target_actor.{k}")));
-            out.extend(self.critics[k].params(&format!("critic.{k}")));
-            out.extend(self.target_critics[k].params(&format!("target_critic.{k}")));
-        }
+        let mut out = self.actors.params("stack.actor");
+        out.extend(self.target_actors.params("stack.target_actor"));
+        out.extend(self.critics.params("stack.critic"));
+        out.extend(self.target_critics.params("stack.target_critic"));
         out
     }
 
     fn optimizers(&self) -> Vec<&Adam> {
-        self.actor_opt
-            .iter()
-            .chain(self.critic_opt.iter())
-            .collect()
+        vec![&self.actor_opt, &self.critic_opt]
     }
 
     fn optimizers_mut(&mut self) -> Vec<&mut Adam> {
-        self.actor_opt
-            .iter_mut()
-            .chain(self.critic_opt.iter_mut())
-            .collect()
+        vec![&mut self.actor_opt, &mut self.critic_opt]
     }
 
     fn sync_targets(&mut self) -> CResult<()> {
-        for k in 0..self.dims.k {
-            let p = format!("actor.{k}");
-            hard_update(
-                &self.actors[k].params(&p),
-                &self.target_actors[k].params(&p),
-            )?;
-            let p = format!("critic.{k}");
-            hard_update(
-                &self.critics[k].params(&p),
-                &self.target_critics[k].params(&p),
-            )?;
-        }
-        Ok(())
+        hard_update(&self.actors.params("a"), &self.target_actors.params("a"))?;
+        hard_update(&self.critics.params("c"), &self.target_critics.params("c"))
     }
 }

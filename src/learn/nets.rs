@@ -1,17 +1,35 @@
-//! Networks on candle with weights drawn from our own seeded streams (candle's
-//! CPU generator cannot be seeded), a plain Adam whose moments we own (for
-//! checkpoints), gradient-norm clipping, soft updates, and the masked
-//! straight-through Gumbel-softmax.
+//! Networks on candle, batched over agents, with weights drawn from our own
+//! seeded streams (candle's CPU generator cannot be seeded), a fused Adam
+//! whose moments we own (for checkpoints) with per-agent gradient-norm
+//! clipping, in-place soft updates, and the masked straight-through
+//! Gumbel-softmax.
 //!
-//! A Linear layer keeps the PyTorch layout (`weight [out, in]`, `bias [out]`)
-//! so that `actor.{k}.l{i}.weight` is what `policy::neural` reads. The bias is
-//! added through a matmul with a column of ones: its backward is a matmul too,
-//! much cheaper on this CPU than the reduction behind `broadcast_add`.
+//! Why this layout (docs/performance.md, Training): at these sizes the time of
+//! an update went to candle's per-op overhead on many small tensors (one
+//! network per agent), to gradients nobody uses (candle's matmul backward
+//! computes the input's gradient too, and the actor's loss back-propagated
+//! into every critic weight), and to the critics' wide first layer
+//! (`[state, every observation, every one-hot action]`). So:
+//!
+//! - [`SLin`]/[`SMlp`]: the `C` agents' layers are stacked, `w [C, in, out]`,
+//!   `b [C, 1, out]`, and one batched matmul runs a layer for every agent.
+//! - [`Wide`]: the critics' first layer takes the input every critic shares
+//!   (`x`, or the demand input) as one wide matmul `x [n, in] @ w [in, C*H]`;
+//!   action inputs are rows of `w` added by index (no one-hot matmul); its
+//!   backward is written by hand (`x^T g` and a scatter-add), so candle never
+//!   computes the constant input's gradient.
+//! - [`Adam`]: one optimizer per network group, its moments in one
+//!   contiguous buffer, updating the parameters in place from the gradients'
+//!   storage (no `Vec` round trip), clipping each agent's gradient norm
+//!   separately as the per-agent optimizers did.
+//!
+//! The policy file keeps the PyTorch layout per agent (`actor.{k}.l{i}.weight
+//! [out, in]`): [`SMlp::export`] slices and transposes the stacks.
 
-use candle_core::backprop::GradStore;
-use candle_core::{DType, Device, Tensor, Var};
+use candle_core::{bail, CpuStorage, DType, Device, InplaceOp1, Layout, Storage, Tensor, Var};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
+use std::cell::RefCell;
 
 /// candle's result type, used inside the learning code.
 pub(crate) type CResult<T> = candle_core::Result<T>;
@@ -19,89 +37,290 @@ pub(crate) type CResult<T> = candle_core::Result<T>;
 /// Added to the logits of infeasible actions.
 pub(crate) const MASK_NEG: f32 = -1e9;
 
-/// One fully connected layer.
+/// Call `f` on the values of a contiguous F32 CPU tensor, without copying.
+pub(crate) fn read<R>(t: &Tensor, f: impl FnOnce(&[f32]) -> R) -> CResult<R> {
+    let (st, l) = t.storage_and_layout();
+    let Some((a, b)) = l.contiguous_offsets() else {
+        bail!("read: the tensor is not contiguous")
+    };
+    match &*st {
+        Storage::Cpu(CpuStorage::F32(v)) => Ok(f(&v[a..b])),
+        _ => bail!("read: not an F32 CPU tensor"),
+    }
+}
+
+type WriteFn<'a> = &'a mut dyn FnMut(&mut [f32]);
+
+struct Write<'a>(RefCell<WriteFn<'a>>);
+
+impl InplaceOp1 for Write<'_> {
+    fn name(&self) -> &'static str {
+        "fmsched-write"
+    }
+    fn cpu_fwd(&self, s: &mut CpuStorage, l: &Layout) -> CResult<()> {
+        let Some((a, b)) = l.contiguous_offsets() else {
+            bail!("write: the variable is not contiguous")
+        };
+        match s {
+            CpuStorage::F32(v) => {
+                (self.0.borrow_mut())(&mut v[a..b]);
+                Ok(())
+            }
+            _ => bail!("write: not an F32 variable"),
+        }
+    }
+}
+
+/// Change a variable's values in place. `f` must not touch `v` itself.
+pub(crate) fn write(v: &Var, mut f: impl FnMut(&mut [f32])) -> CResult<()> {
+    let op = Write(RefCell::new(&mut f));
+    v.as_tensor().inplace_op1(&op)
+}
+
+/// The values of a variable, flattened.
+pub(crate) fn values(v: &Var) -> CResult<Vec<f32>> {
+    read(v.as_tensor(), <[f32]>::to_vec)
+}
+
+/// Overwrite a variable with `data` (its own length).
+pub(crate) fn set_values(v: &Var, data: Vec<f32>) -> CResult<()> {
+    if data.len() != v.elem_count() {
+        bail!(
+            "set_values: {} values for a variable of {}",
+            data.len(),
+            v.elem_count()
+        )
+    }
+    write(v, |w| w.copy_from_slice(&data))
+}
+
+/// One layer's initial weights in the PyTorch layout, `w [out, in]` and `b
+/// [out]`, from PyTorch's default `U(-1/sqrt(in), 1/sqrt(in))`, drawn from
+/// `rng` in the order the per-agent networks drew them.
+pub(crate) type Draw = (Vec<f32>, Vec<f32>);
+
+pub(crate) fn draw_linear(n_in: usize, n_out: usize, rng: &mut ChaCha8Rng) -> Draw {
+    let bound = 1.0 / (n_in as f32).sqrt();
+    let w = (0..n_in * n_out)
+        .map(|_| rng.random_range(-bound..bound))
+        .collect();
+    let b = (0..n_out)
+        .map(|_| rng.random_range(-bound..bound))
+        .collect();
+    (w, b)
+}
+
+/// The layers of an MLP `n_in -> hidden.. -> n_out`, drawn in order.
+pub(crate) fn draw_mlp(
+    n_in: usize,
+    hidden: &[usize],
+    n_out: usize,
+    rng: &mut ChaCha8Rng,
+) -> Vec<Draw> {
+    mlp_sizes(n_in, hidden, n_out)
+        .windows(2)
+        .map(|w| draw_linear(w[0], w[1], rng))
+        .collect()
+}
+
+fn mlp_sizes(n_in: usize, hidden: &[usize], n_out: usize) -> Vec<usize> {
+    let mut sizes = vec![n_in];
+    sizes.extend_from_slice(hidden);
+    sizes.push(n_out);
+    sizes
+}
+
+/// A critic's initial layers: `l1` on `[x, a]`, the demand layer (when
+/// `n_d > 0`), then the rest, in the per-agent critics' drawing order.
+pub(crate) struct CriticDraw {
+    pub(crate) first: Draw,
+    pub(crate) demand: Option<Draw>,
+    pub(crate) rest: Vec<Draw>,
+}
+
+pub(crate) fn draw_critic(
+    n_xa: usize,
+    n_d: usize,
+    hidden: &[usize],
+    demand_hidden: usize,
+    rng: &mut ChaCha8Rng,
+) -> CriticDraw {
+    let first = draw_linear(n_xa, hidden[0], rng);
+    let demand = (n_d > 0).then(|| draw_linear(n_d, demand_hidden, rng));
+    let mut sizes = vec![hidden[0] + if n_d > 0 { demand_hidden } else { 0 }];
+    sizes.extend_from_slice(&hidden[1..]);
+    sizes.push(1);
+    let rest = sizes
+        .windows(2)
+        .map(|w| draw_linear(w[0], w[1], rng))
+        .collect();
+    CriticDraw {
+        first,
+        demand,
+        rest,
+    }
+}
+
+/// A copy of a variable (a target network's).
+fn clone_var(v: &Var) -> CResult<Var> {
+    Var::from_tensor(&v.as_tensor().copy()?)
+}
+
+/// One fully connected layer for each of `c` agents: `w [c, in, out]`, `b
+/// [c, 1, out]`.
 #[derive(Debug, Clone)]
-pub(crate) struct Linear {
+pub(crate) struct SLin {
     pub(crate) w: Var,
     pub(crate) b: Var,
     pub(crate) n_in: usize,
     pub(crate) n_out: usize,
 }
 
-impl Linear {
-    /// PyTorch's default initialisation, `U(-1/sqrt(in), 1/sqrt(in))` for
-    /// weight and bias, drawn from `rng`.
-    pub(crate) fn new(n_in: usize, n_out: usize, rng: &mut ChaCha8Rng) -> CResult<Linear> {
-        let bound = 1.0 / (n_in as f32).sqrt();
-        let w: Vec<f32> = (0..n_in * n_out)
-            .map(|_| rng.random_range(-bound..bound))
-            .collect();
-        let b: Vec<f32> = (0..n_out)
-            .map(|_| rng.random_range(-bound..bound))
-            .collect();
-        Ok(Linear {
-            w: Var::from_vec(w, (n_out, n_in), &Device::Cpu)?,
-            b: Var::from_vec(b, n_out, &Device::Cpu)?,
+impl SLin {
+    /// Stack per-agent layers given in the PyTorch layout.
+    pub(crate) fn from_draws(per_agent: &[&Draw], n_in: usize, n_out: usize) -> CResult<SLin> {
+        let c = per_agent.len();
+        let mut w = vec![0.0f32; c * n_in * n_out];
+        let mut b = Vec::with_capacity(c * n_out);
+        for (k, (wk, bk)) in per_agent.iter().enumerate() {
+            let blk = &mut w[k * n_in * n_out..(k + 1) * n_in * n_out];
+            for o in 0..n_out {
+                for i in 0..n_in {
+                    blk[i * n_out + o] = wk[o * n_in + i];
+                }
+            }
+            b.extend_from_slice(bk);
+        }
+        Ok(SLin {
+            w: Var::from_vec(w, (c, n_in, n_out), &Device::Cpu)?,
+            b: Var::from_vec(b, (c, 1, n_out), &Device::Cpu)?,
             n_in,
             n_out,
         })
     }
 
-    /// `x W^T + b` for `x [batch, in]`.
-    pub(crate) fn forward(&self, x: &Tensor) -> CResult<Tensor> {
-        let n = x.dim(0)?;
-        let ones = Tensor::ones((n, 1), DType::F32, x.device())?;
-        let y = x.matmul(&self.w.as_tensor().t()?)?;
-        let b = ones.matmul(&self.b.as_tensor().reshape((1, self.n_out))?)?;
-        y.add(&b)
+    /// `h [c, n, in] -> [c, n, out]`; with `detach` the weights are
+    /// constants (no gradient reaches them).
+    pub(crate) fn forward(&self, h: &Tensor, detach: bool) -> CResult<Tensor> {
+        let (c, n, _) = h.dims3()?;
+        let (w, b) = if detach {
+            (self.w.as_tensor().detach(), self.b.as_tensor().detach())
+        } else {
+            (self.w.as_tensor().clone(), self.b.as_tensor().clone())
+        };
+        // The bias through a matmul with a column of ones: its backward is a
+        // matmul too, much cheaper on this CPU than `broadcast_add`'s sum.
+        let ones = Tensor::ones((c, n, 1), DType::F32, h.device())?;
+        h.matmul(&w)?.add(&ones.matmul(&b)?)
+    }
+
+    /// `h [c, n, in] -> [c, n, out]` as plain values, no autograd (the
+    /// bias added in Rust; `relu` applied when asked).
+    pub(crate) fn forward_plain(&self, h: &Tensor, relu: bool) -> CResult<Vec<f32>> {
+        let (_, n, _) = h.dims3()?;
+        let no = self.n_out;
+        let y = h.matmul(&self.w.as_tensor().detach())?;
+        let mut out = read(&y, <[f32]>::to_vec)?;
+        read(self.b.as_tensor(), |b| {
+            for (i, row) in out.chunks_mut(no).enumerate() {
+                let k = i / n;
+                for (v, bv) in row.iter_mut().zip(&b[k * no..(k + 1) * no]) {
+                    *v += bv;
+                    if relu {
+                        *v = v.max(0.0);
+                    }
+                }
+            }
+        })?;
+        Ok(out)
+    }
+
+    /// Agent `k`'s layer in the PyTorch layout: `w [out, in]`, `b [out]`.
+    pub(crate) fn export(&self, k: usize) -> CResult<Draw> {
+        let (ni, no) = (self.n_in, self.n_out);
+        let w = read(self.w.as_tensor(), |w| {
+            let blk = &w[k * ni * no..(k + 1) * ni * no];
+            let mut t = vec![0.0f32; ni * no];
+            for i in 0..ni {
+                for o in 0..no {
+                    t[o * ni + i] = blk[i * no + o];
+                }
+            }
+            t
+        })?;
+        let b = read(self.b.as_tensor(), |b| b[k * no..(k + 1) * no].to_vec())?;
+        Ok((w, b))
+    }
+
+    /// Set agent `k`'s weight (`[out, in]`) or bias.
+    pub(crate) fn import(&self, k: usize, bias: bool, data: &[f32]) -> CResult<()> {
+        let (ni, no) = (self.n_in, self.n_out);
+        if bias {
+            if data.len() != no {
+                bail!("bias of {} values, expected {no}", data.len())
+            }
+            return write(&self.b, |b| b[k * no..(k + 1) * no].copy_from_slice(data));
+        }
+        if data.len() != ni * no {
+            bail!("weight of {} values, expected {}", data.len(), ni * no)
+        }
+        write(&self.w, |w| {
+            let blk = &mut w[k * ni * no..(k + 1) * ni * no];
+            for o in 0..no {
+                for i in 0..ni {
+                    blk[i * no + o] = data[o * ni + i];
+                }
+            }
+        })
     }
 
     fn params(&self, prefix: &str, out: &mut Vec<(String, Var)>) {
-        out.push((format!("{prefix}.weight"), self.w.clone()));
-        out.push((format!("{prefix}.bias"), self.b.clone()));
+        out.push((format!("{prefix}.w"), self.w.clone()));
+        out.push((format!("{prefix}.b"), self.b.clone()));
     }
 
-    /// A layer of the same shape with copied weights (a target network).
-    pub(crate) fn deep_clone(&self) -> CResult<Linear> {
-        Ok(Linear {
-            w: Var::from_tensor(&self.w.as_tensor().copy()?)?,
-            b: Var::from_tensor(&self.b.as_tensor().copy()?)?,
-            n_in: self.n_in,
-            n_out: self.n_out,
+    fn opt_parts(&self, out: &mut Vec<(Var, Seg)>) {
+        out.push((self.w.clone(), Seg::Blocks));
+        out.push((self.b.clone(), Seg::Blocks));
+    }
+
+    pub(crate) fn deep_clone(&self) -> CResult<SLin> {
+        Ok(SLin {
+            w: clone_var(&self.w)?,
+            b: clone_var(&self.b)?,
+            ..*self
         })
     }
 }
 
-/// A multilayer perceptron: ReLU between layers, none after the last.
-/// Layers are named `l1 .. lN`.
+/// A multilayer perceptron for each of `c` agents: ReLU between layers, none
+/// after the last. Layers are `l1 .. lN`.
 #[derive(Debug, Clone)]
-pub(crate) struct Mlp {
-    pub(crate) layers: Vec<Linear>,
+pub(crate) struct SMlp {
+    pub(crate) layers: Vec<SLin>,
 }
 
-impl Mlp {
-    /// `n_in -> hidden.. -> n_out`.
-    pub(crate) fn new(
-        n_in: usize,
-        hidden: &[usize],
-        n_out: usize,
-        rng: &mut ChaCha8Rng,
-    ) -> CResult<Mlp> {
-        let mut sizes = vec![n_in];
-        sizes.extend_from_slice(hidden);
-        sizes.push(n_out);
-        let layers = sizes
-            .windows(2)
-            .map(|w| Linear::new(w[0], w[1], rng))
-            .collect::<CResult<Vec<_>>>()?;
-        Ok(Mlp { layers })
+impl SMlp {
+    /// Stack per-agent MLPs (each from [`draw_mlp`]).
+    pub(crate) fn from_draws(per_agent: &[Vec<Draw>]) -> CResult<SMlp> {
+        let n_layers = per_agent[0].len();
+        let layers = (0..n_layers)
+            .map(|i| {
+                let ds: Vec<&Draw> = per_agent.iter().map(|a| &a[i]).collect();
+                let n_out = ds[0].1.len();
+                let n_in = ds[0].0.len() / n_out;
+                SLin::from_draws(&ds, n_in, n_out)
+            })
+            .collect::<CResult<_>>()?;
+        Ok(SMlp { layers })
     }
 
-    pub(crate) fn forward(&self, x: &Tensor) -> CResult<Tensor> {
+    /// `x [c, n, in] -> [c, n, out]`.
+    pub(crate) fn forward(&self, x: &Tensor, detach: bool) -> CResult<Tensor> {
         let mut h = x.clone();
         let n = self.layers.len();
         for (i, l) in self.layers.iter().enumerate() {
-            h = l.forward(&h)?;
+            h = l.forward(&h, detach)?;
             if i + 1 < n {
                 h = h.relu()?;
             }
@@ -109,7 +328,87 @@ impl Mlp {
         Ok(h)
     }
 
-    /// Parameters named `{prefix}.l{i}.weight` / `.bias`.
+    /// `x [c, n, in] -> [c, n, out]` with every weight constant and no
+    /// autograd (targets).
+    pub(crate) fn forward_plain(&self, x: &Tensor) -> CResult<Tensor> {
+        let (c, n, _) = x.dims3()?;
+        let mut h = x.clone();
+        let last = self.layers.len() - 1;
+        for (i, l) in self.layers.iter().enumerate() {
+            let v = l.forward_plain(&h, i < last)?;
+            h = Tensor::from_vec(v, (c, n, l.n_out), &Device::Cpu)?;
+        }
+        Ok(h)
+    }
+
+    /// Agent `k`'s output for one input, in plain Rust (the decision path of
+    /// training: no candle op, no tensor).
+    pub(crate) fn forward_one(&self, k: usize, x: &[f32]) -> CResult<Vec<f32>> {
+        let mut h = x.to_vec();
+        let n = self.layers.len();
+        for (li, l) in self.layers.iter().enumerate() {
+            let (ni, no) = (l.n_in, l.n_out);
+            let mut y = read(l.b.as_tensor(), |b| b[k * no..(k + 1) * no].to_vec())?;
+            read(l.w.as_tensor(), |w| {
+                let blk = &w[k * ni * no..(k + 1) * ni * no];
+                for (i, &xi) in h.iter().enumerate() {
+                    if xi != 0.0 {
+                        for (yo, wo) in y.iter_mut().zip(&blk[i * no..(i + 1) * no]) {
+                            *yo += xi * wo;
+                        }
+                    }
+                }
+            })?;
+            if li + 1 < n {
+                for v in &mut y {
+                    *v = v.max(0.0);
+                }
+            }
+            h = y;
+        }
+        Ok(h)
+    }
+
+    /// Agent `k`'s layers as `({prefix}.l{i}.weight [out, in], .bias [out])`
+    /// variables (copies).
+    pub(crate) fn export(&self, k: usize, prefix: &str) -> CResult<Vec<(String, Var)>> {
+        let mut out = Vec::new();
+        for (i, l) in self.layers.iter().enumerate() {
+            let (w, b) = l.export(k)?;
+            out.push((
+                format!("{prefix}.l{}.weight", i + 1),
+                Var::from_vec(w, (l.n_out, l.n_in), &Device::Cpu)?,
+            ));
+            out.push((
+                format!("{prefix}.l{}.bias", i + 1),
+                Var::from_vec(b, l.n_out, &Device::Cpu)?,
+            ));
+        }
+        Ok(out)
+    }
+
+    /// Set agent `k`'s tensor `l{i}.weight` / `l{i}.bias` from PyTorch-layout
+    /// data; false when `tail` names no such tensor.
+    pub(crate) fn import(&self, k: usize, tail: &str, data: &[f32]) -> CResult<bool> {
+        let Some((l, what)) = tail.strip_prefix('l').and_then(|t| t.split_once('.')) else {
+            return Ok(false);
+        };
+        let Some(layer) = l
+            .parse::<usize>()
+            .ok()
+            .and_then(|i| self.layers.get(i.wrapping_sub(1)))
+        else {
+            return Ok(false);
+        };
+        match what {
+            "weight" => layer.import(k, false, data)?,
+            "bias" => layer.import(k, true, data)?,
+            _ => return Ok(false),
+        }
+        Ok(true)
+    }
+
+    /// The stacked variables, `{prefix}.l{i}.w` / `.b`.
     pub(crate) fn params(&self, prefix: &str) -> Vec<(String, Var)> {
         let mut out = Vec::new();
         for (i, l) in self.layers.iter().enumerate() {
@@ -118,72 +417,267 @@ impl Mlp {
         out
     }
 
-    pub(crate) fn deep_clone(&self) -> CResult<Mlp> {
-        Ok(Mlp {
+    pub(crate) fn opt_parts(&self) -> Vec<(Var, Seg)> {
+        let mut out = Vec::new();
+        for l in &self.layers {
+            l.opt_parts(&mut out);
+        }
+        out
+    }
+
+    pub(crate) fn deep_clone(&self) -> CResult<SMlp> {
+        Ok(SMlp {
             layers: self
                 .layers
                 .iter()
-                .map(Linear::deep_clone)
+                .map(SLin::deep_clone)
                 .collect::<CResult<_>>()?,
         })
     }
 }
 
-/// A critic `Q(x, [d], a) -> [batch, 1]`. With a demand layer (the modified
-/// critic of the paper's Fig. 4) the demand input `d` passes a parallel first
-/// layer whose output joins the state-action branch's before the second
-/// hidden layer; without it `d` is expected inside `x`.
+/// The first layer of `c` critics that share their input: `w [n_in, c*h]`
+/// (critic `k` owns columns `k*h .. (k+1)*h`), `b [c*h]`. Rows `0..n_cont`
+/// take a dense input; row `n_cont + j*a + i` is action `i` of slot `j`
+/// (the one-hot input of the per-agent critics, added by index here).
 #[derive(Debug, Clone)]
-pub(crate) struct Critic {
-    /// `l1` on `[x, a]`.
-    pub(crate) first: Linear,
-    /// The parallel demand layer, `demand` on `d`.
-    pub(crate) demand: Option<Linear>,
-    /// `l2 ..`: the first of them takes `[h1, hd]`.
-    pub(crate) rest: Vec<Linear>,
+pub(crate) struct Wide {
+    pub(crate) w: Var,
+    pub(crate) b: Var,
+    pub(crate) c: usize,
+    pub(crate) h: usize,
+    pub(crate) n_cont: usize,
+    pub(crate) slots: usize,
+    pub(crate) a: usize,
 }
 
-impl Critic {
-    /// A critic of `[x (n_x), a (n_a)]` and, when `n_d > 0`, a parallel
-    /// demand layer of width `demand_hidden` on `d (n_d)`.
-    pub(crate) fn new(
-        n_xa: usize,
-        n_d: usize,
-        hidden: &[usize],
-        demand_hidden: usize,
-        rng: &mut ChaCha8Rng,
-    ) -> CResult<Critic> {
-        let first = Linear::new(n_xa, hidden[0], rng)?;
-        let demand = if n_d > 0 {
-            Some(Linear::new(n_d, demand_hidden, rng)?)
-        } else {
-            None
+impl Wide {
+    /// From per-critic layers in the PyTorch layout (`[h, n_cont + slots*a]`).
+    pub(crate) fn from_draws(
+        per_critic: &[&Draw],
+        n_cont: usize,
+        slots: usize,
+        a: usize,
+    ) -> CResult<Wide> {
+        let c = per_critic.len();
+        let h = per_critic[0].1.len();
+        let n_in = n_cont + slots * a;
+        let ch = c * h;
+        let mut w = vec![0.0f32; n_in * ch];
+        let mut b = vec![0.0f32; ch];
+        for (k, (wk, bk)) in per_critic.iter().enumerate() {
+            for j in 0..h {
+                for i in 0..n_in {
+                    w[i * ch + k * h + j] = wk[j * n_in + i];
+                }
+            }
+            b[k * h..(k + 1) * h].copy_from_slice(bk);
+        }
+        Ok(Wide {
+            w: Var::from_vec(w, (n_in, ch), &Device::Cpu)?,
+            b: Var::from_vec(b, ch, &Device::Cpu)?,
+            c,
+            h,
+            n_cont,
+            slots,
+            a,
+        })
+    }
+
+    /// The pre-activations `[c, n, h]` (row-major) of `x [n, n_cont]` and
+    /// the slots' actions `acts[j][r]`, leaving out slot `j` of critic `k`
+    /// where `skip(j, k)`.
+    pub(crate) fn pre(
+        &self,
+        x: &Tensor,
+        acts: &[Vec<usize>],
+        skip: impl Fn(usize, usize) -> bool,
+    ) -> CResult<Vec<f32>> {
+        let n = x.dim(0)?;
+        let (c, h, ch) = (self.c, self.h, self.c * self.h);
+        let xw = x.matmul(&self.w.as_tensor().narrow(0, 0, self.n_cont)?)?;
+        let mut out = vec![0.0f32; c * n * h];
+        read(&xw, |xw| {
+            read(self.b.as_tensor(), |b| {
+                read(self.w.as_tensor(), |w| {
+                    for r in 0..n {
+                        for k in 0..c {
+                            let o = &mut out[(k * n + r) * h..(k * n + r + 1) * h];
+                            let cols = k * h..(k + 1) * h;
+                            for ((y, xv), bv) in o
+                                .iter_mut()
+                                .zip(&xw[r * ch + k * h..r * ch + (k + 1) * h])
+                                .zip(&b[cols.clone()])
+                            {
+                                *y = xv + bv;
+                            }
+                            for (j, aj) in acts.iter().enumerate().take(self.slots) {
+                                if skip(j, k) {
+                                    continue;
+                                }
+                                let row = self.n_cont + j * self.a + aj[r];
+                                for (y, wv) in o
+                                    .iter_mut()
+                                    .zip(&w[row * ch + cols.start..row * ch + cols.end])
+                                {
+                                    *y += wv;
+                                }
+                            }
+                        }
+                    }
+                })
+            })
+        })???;
+        Ok(out)
+    }
+
+    /// The gradients `(w, b)` of a loss whose gradient at the
+    /// pre-activations of [`Wide::pre`] (same `x`, `acts`, `skip`) is `gz
+    /// [c, n, h]`.
+    pub(crate) fn grad(
+        &self,
+        x: &Tensor,
+        acts: &[Vec<usize>],
+        skip: impl Fn(usize, usize) -> bool,
+        gz: &[f32],
+    ) -> CResult<(Vec<f32>, Vec<f32>)> {
+        let n = x.dim(0)?;
+        let (c, h, ch) = (self.c, self.h, self.c * self.h);
+        let mut g2 = vec![0.0f32; n * ch];
+        for k in 0..c {
+            for r in 0..n {
+                g2[r * ch + k * h..r * ch + (k + 1) * h]
+                    .copy_from_slice(&gz[(k * n + r) * h..(k * n + r + 1) * h]);
+            }
+        }
+        let n_in = self.n_cont + self.slots * self.a;
+        let mut gw = vec![0.0f32; n_in * ch];
+        let gt = Tensor::from_slice(&g2, (n, ch), &Device::Cpu)?;
+        let gx = x.t()?.matmul(&gt)?;
+        read(&gx, |gx| gw[..self.n_cont * ch].copy_from_slice(gx))?;
+        let mut gb = vec![0.0f32; ch];
+        for r in 0..n {
+            let g = &g2[r * ch..(r + 1) * ch];
+            for (s, v) in gb.iter_mut().zip(g) {
+                *s += v;
+            }
+            for k in 0..c {
+                for (j, aj) in acts.iter().enumerate().take(self.slots) {
+                    if skip(j, k) {
+                        continue;
+                    }
+                    let row = self.n_cont + j * self.a + aj[r];
+                    for (s, v) in gw[row * ch + k * h..row * ch + (k + 1) * h]
+                        .iter_mut()
+                        .zip(&g[k * h..(k + 1) * h])
+                    {
+                        *s += v;
+                    }
+                }
+            }
+        }
+        Ok((gw, gb))
+    }
+
+    /// The rows of the soft action slots `slots_of(k)` for each critic `k`,
+    /// as a constant `[c, s*a, h]` (`s` slots per critic): a relaxed action
+    /// `[c, n, s*a]` times it is its contribution to the pre-activations.
+    pub(crate) fn soft_rows(&self, slots_of: impl Fn(usize) -> Vec<usize>) -> CResult<Tensor> {
+        let (c, h, ch, a) = (self.c, self.h, self.c * self.h, self.a);
+        let s = slots_of(0).len();
+        let mut out = vec![0.0f32; c * s * a * h];
+        read(self.w.as_tensor(), |w| {
+            for k in 0..c {
+                for (si, j) in slots_of(k).into_iter().enumerate() {
+                    for i in 0..a {
+                        let row = self.n_cont + j * a + i;
+                        let o = ((k * s + si) * a + i) * h;
+                        out[o..o + h].copy_from_slice(&w[row * ch + k * h..row * ch + (k + 1) * h]);
+                    }
+                }
+            }
+        })?;
+        Tensor::from_vec(out, (c, s * a, h), &Device::Cpu)
+    }
+
+    fn params(&self, prefix: &str, out: &mut Vec<(String, Var)>) {
+        out.push((format!("{prefix}.w"), self.w.clone()));
+        out.push((format!("{prefix}.b"), self.b.clone()));
+    }
+
+    pub(crate) fn deep_clone(&self) -> CResult<Wide> {
+        Ok(Wide {
+            w: clone_var(&self.w)?,
+            b: clone_var(&self.b)?,
+            ..*self
+        })
+    }
+}
+
+/// `c` critics `Q(x, [d], a) -> [c, n, 1]`. With a demand layer (the
+/// modified critic of the paper's Fig. 4) the demand input `d` passes a
+/// parallel first layer whose output joins the state-action branch's before
+/// the second hidden layer; without it `d` is expected inside `x`.
+#[derive(Debug, Clone)]
+pub(crate) struct SCritic {
+    /// `l1` on `[x, a]`.
+    pub(crate) first: Wide,
+    /// The parallel demand layer on `d`.
+    pub(crate) demand: Option<Wide>,
+    /// `l2 ..`: the first of them takes `[h1, hd]`.
+    pub(crate) rest: Vec<SLin>,
+}
+
+impl SCritic {
+    /// From per-critic draws; `n_x` dense inputs, `slots` one-hot action inputs
+    /// of `a` actions each.
+    pub(crate) fn from_draws(
+        per_critic: &[CriticDraw],
+        n_x: usize,
+        slots: usize,
+        a: usize,
+    ) -> CResult<SCritic> {
+        let firsts: Vec<&Draw> = per_critic.iter().map(|c| &c.first).collect();
+        let first = Wide::from_draws(&firsts, n_x, slots, a)?;
+        let demand = match per_critic[0].demand {
+            Some((ref w, ref b)) => {
+                let ds: Vec<&Draw> = per_critic
+                    .iter()
+                    .filter_map(|c| c.demand.as_ref())
+                    .collect();
+                Some(Wide::from_draws(&ds, w.len() / b.len(), 0, a)?)
+            }
+            None => None,
         };
-        let mut sizes = vec![hidden[0] + if n_d > 0 { demand_hidden } else { 0 }];
-        sizes.extend_from_slice(&hidden[1..]);
-        sizes.push(1);
-        let rest = sizes
-            .windows(2)
-            .map(|w| Linear::new(w[0], w[1], rng))
-            .collect::<CResult<Vec<_>>>()?;
-        Ok(Critic {
+        let rest = (0..per_critic[0].rest.len())
+            .map(|i| {
+                let ds: Vec<&Draw> = per_critic.iter().map(|c| &c.rest[i]).collect();
+                let n_out = ds[0].1.len();
+                SLin::from_draws(&ds, ds[0].0.len() / n_out, n_out)
+            })
+            .collect::<CResult<_>>()?;
+        Ok(SCritic {
             first,
             demand,
             rest,
         })
     }
 
-    /// `xa = [x, a]` (already concatenated), `d` the demand input (ignored
-    /// without a demand layer).
-    pub(crate) fn forward(&self, xa: &Tensor, d: &Tensor) -> CResult<Tensor> {
-        let mut h = self.first.forward(xa)?.relu()?;
-        if let Some(dl) = &self.demand {
-            let hd = dl.forward(d)?.relu()?;
-            h = Tensor::cat(&[&h, &hd], 1)?;
+    /// The values `[c, n, 1]` from the first layers' pre-activations `z [c,
+    /// n, h]` and `zd [c, n, hd]` (ignored without a demand layer).
+    pub(crate) fn forward_from(
+        &self,
+        z: &Tensor,
+        zd: Option<&Tensor>,
+        detach: bool,
+    ) -> CResult<Tensor> {
+        let mut h = z.relu()?;
+        if let (Some(_), Some(zd)) = (&self.demand, zd) {
+            h = Tensor::cat(&[&h, &zd.relu()?], 2)?;
         }
         let n = self.rest.len();
         for (i, l) in self.rest.iter().enumerate() {
-            h = l.forward(&h)?;
+            h = l.forward(&h, detach)?;
             if i + 1 < n {
                 h = h.relu()?;
             }
@@ -191,6 +685,140 @@ impl Critic {
         Ok(h)
     }
 
+    /// The demand layer's pre-activations `[c, n, hd]` as a tensor, or
+    /// `None` without the layer.
+    pub(crate) fn demand_pre(&self, d: &Tensor) -> CResult<Option<Vec<f32>>> {
+        match &self.demand {
+            Some(dl) => Ok(Some(dl.pre(d, &[], |_, _| true)?)),
+            None => Ok(None),
+        }
+    }
+
+    /// Values `[c, n]` with every weight constant (target values), no autograd.
+    pub(crate) fn values(&self, x: &Tensor, d: &Tensor, acts: &[Vec<usize>]) -> CResult<Vec<f32>> {
+        let n = x.dim(0)?;
+        let z = self.first.pre(x, acts, |_, _| false)?;
+        let zd = self.demand_pre(d)?;
+        let (_, mut pres) = self.forward_keep(&z, zd.as_deref(), n)?;
+        Ok(pres.pop().expect("a critic has layers"))
+    }
+
+    /// The forward pass after the first layers, by hand: every layer's
+    /// input (`[c, n, in]` tensors, after the ReLU) and pre-activation.
+    fn forward_keep(
+        &self,
+        z: &[f32],
+        zd: Option<&[f32]>,
+        n: usize,
+    ) -> CResult<(Vec<Tensor>, Vec<Vec<f32>>)> {
+        let (c, h) = (self.first.c, self.first.h);
+        let hd = match (&self.demand, zd) {
+            (Some(dl), Some(_)) => dl.h,
+            _ => 0,
+        };
+        let w0 = h + hd;
+        let mut h0 = vec![0.0f32; c * n * w0];
+        for (i, row) in h0.chunks_mut(w0).enumerate() {
+            for (o, &v) in row[..h].iter_mut().zip(&z[i * h..(i + 1) * h]) {
+                *o = v.max(0.0);
+            }
+            if let (Some(zd), true) = (zd, hd > 0) {
+                for (o, &v) in row[h..].iter_mut().zip(&zd[i * hd..(i + 1) * hd]) {
+                    *o = v.max(0.0);
+                }
+            }
+        }
+        let mut inputs = vec![Tensor::from_vec(h0, (c, n, w0), &Device::Cpu)?];
+        let mut pres = Vec::with_capacity(self.rest.len());
+        for (i, l) in self.rest.iter().enumerate() {
+            let p = l.forward_plain(&inputs[i], false)?;
+            if i + 1 < self.rest.len() {
+                let a: Vec<f32> = p.iter().map(|v| v.max(0.0)).collect();
+                inputs.push(Tensor::from_vec(a, (c, n, l.n_out), &Device::Cpu)?);
+            }
+            pres.push(p);
+        }
+        Ok((inputs, pres))
+    }
+
+    /// The squared error `sum_k mean_r (Q_k(r) - y_k(r))^2` of the critics
+    /// on the first layers' pre-activations `z`, `zd` and its gradients,
+    /// forward and backward by hand (no autograd): returns the loss, the
+    /// gradients at `z` and `zd` (for [`Wide::grad`]), and every later
+    /// layer's `(w, b)` gradients in order.
+    #[allow(clippy::type_complexity)]
+    pub(crate) fn sq_error_grads(
+        &self,
+        z: &[f32],
+        zd: Option<&[f32]>,
+        y: &[f32],
+        n: usize,
+    ) -> CResult<(f32, Vec<f32>, Option<Vec<f32>>, Vec<(Vec<f32>, Vec<f32>)>)> {
+        let (c, h) = (self.first.c, self.first.h);
+        let (inputs, pres) = self.forward_keep(z, zd, n)?;
+        let q = pres.last().expect("a critic has layers");
+        let mut loss = 0.0f32;
+        let mut g: Vec<f32> = q
+            .iter()
+            .zip(y)
+            .map(|(q, y)| {
+                let e = q - y;
+                loss += e * e;
+                2.0 * e / n as f32
+            })
+            .collect();
+        let loss = loss / n as f32;
+        let mut out = Vec::with_capacity(self.rest.len());
+        let mut g0 = Vec::new();
+        for i in (0..self.rest.len()).rev() {
+            let l = &self.rest[i];
+            let no = l.n_out;
+            let gt = Tensor::from_slice(&g, (c, n, no), &Device::Cpu)?;
+            let gw = read(&inputs[i].transpose(1, 2)?.matmul(&gt)?, <[f32]>::to_vec)?;
+            let mut gb = vec![0.0f32; c * no];
+            for (row_i, row) in g.chunks(no).enumerate() {
+                let k = row_i / n;
+                for (s, v) in gb[k * no..(k + 1) * no].iter_mut().zip(row) {
+                    *s += v;
+                }
+            }
+            out.push((gw, gb));
+            let gin = gt.matmul(&l.w.as_tensor().detach().transpose(1, 2)?)?;
+            let mut gin = read(&gin, <[f32]>::to_vec)?;
+            if i > 0 {
+                for (gv, p) in gin.iter_mut().zip(&pres[i - 1]) {
+                    if *p <= 0.0 {
+                        *gv = 0.0;
+                    }
+                }
+                g = gin;
+            } else {
+                g0 = gin;
+            }
+        }
+        out.reverse();
+        let w0 = g0.len() / (c * n);
+        let hd = w0 - h;
+        let mut gz = vec![0.0f32; c * n * h];
+        let mut gzd = zd.map(|_| vec![0.0f32; c * n * hd]);
+        for (i, row) in g0.chunks(w0).enumerate() {
+            for j in 0..h {
+                if z[i * h + j] > 0.0 {
+                    gz[i * h + j] = row[j];
+                }
+            }
+            if let (Some(gzd), Some(zd)) = (gzd.as_mut(), zd) {
+                for j in 0..hd {
+                    if zd[i * hd + j] > 0.0 {
+                        gzd[i * hd + j] = row[h + j];
+                    }
+                }
+            }
+        }
+        Ok((loss, gz, gzd, out))
+    }
+
+    /// The stacked variables: `{prefix}.l1`, `.demand`, `.l2 ..`.
     pub(crate) fn params(&self, prefix: &str) -> Vec<(String, Var)> {
         let mut out = Vec::new();
         self.first.params(&format!("{prefix}.l1"), &mut out);
@@ -203,31 +831,36 @@ impl Critic {
         out
     }
 
-    pub(crate) fn deep_clone(&self) -> CResult<Critic> {
-        Ok(Critic {
+    /// The optimizer's parts, in [`SCritic::params`] order.
+    pub(crate) fn opt_parts(&self) -> Vec<(Var, Seg)> {
+        let mut out = vec![
+            (self.first.w.clone(), Seg::Cols(self.first.h)),
+            (self.first.b.clone(), Seg::Cols(self.first.h)),
+        ];
+        if let Some(dl) = &self.demand {
+            out.push((dl.w.clone(), Seg::Cols(dl.h)));
+            out.push((dl.b.clone(), Seg::Cols(dl.h)));
+        }
+        for l in &self.rest {
+            l.opt_parts(&mut out);
+        }
+        out
+    }
+
+    pub(crate) fn deep_clone(&self) -> CResult<SCritic> {
+        Ok(SCritic {
             first: self.first.deep_clone()?,
-            demand: self.demand.as_ref().map(Linear::deep_clone).transpose()?,
+            demand: self.demand.as_ref().map(Wide::deep_clone).transpose()?,
             rest: self
                 .rest
                 .iter()
-                .map(Linear::deep_clone)
+                .map(SLin::deep_clone)
                 .collect::<CResult<_>>()?,
         })
     }
 }
 
-/// The values of a variable, flattened.
-pub(crate) fn values(v: &Var) -> CResult<Vec<f32>> {
-    v.as_tensor().flatten_all()?.to_vec1::<f32>()
-}
-
-/// Overwrite a variable with `data` (its own length).
-pub(crate) fn set_values(v: &Var, data: Vec<f32>) -> CResult<()> {
-    let t = Tensor::from_vec(data, v.shape(), &Device::Cpu)?;
-    v.set(&t)
-}
-
-/// `target <- tau * online + (1 - tau) * target`, pairwise.
+/// `target <- tau * online + (1 - tau) * target`, pairwise, in place.
 pub(crate) fn soft_update(
     online: &[(String, Var)],
     target: &[(String, Var)],
@@ -235,12 +868,13 @@ pub(crate) fn soft_update(
 ) -> CResult<()> {
     let tau = tau as f32;
     for ((_, o), (_, t)) in online.iter().zip(target) {
-        let ov = values(o)?;
-        let mut tv = values(t)?;
-        for (x, y) in tv.iter_mut().zip(&ov) {
-            *x = tau * y + (1.0 - tau) * *x;
-        }
-        set_values(t, tv)?;
+        read(o.as_tensor(), |ov| {
+            write(t, |tv| {
+                for (x, y) in tv.iter_mut().zip(ov) {
+                    *x = tau * y + (1.0 - tau) * *x;
+                }
+            })
+        })??;
     }
     Ok(())
 }
@@ -248,20 +882,43 @@ pub(crate) fn soft_update(
 /// `target <- online`, pairwise.
 pub(crate) fn hard_update(online: &[(String, Var)], target: &[(String, Var)]) -> CResult<()> {
     for ((_, o), (_, t)) in online.iter().zip(target) {
-        t.set(&o.as_tensor().copy()?)?;
+        t.set(o.as_tensor())?;
     }
     Ok(())
 }
 
-/// Adam (weight decay 0) over a fixed, ordered list of variables, with a
-/// global gradient-norm clip. Its moments are plain vectors so that
-/// checkpoints can hold them exactly.
+/// How a parameter's elements belong to the group's agents.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Seg {
+    /// Agent `k` owns the `k`-th of `c` equal contiguous blocks.
+    Blocks,
+    /// Rows of `c*h` columns; agent `k` owns columns `k*h .. (k+1)*h`.
+    Cols(usize),
+}
+
+/// A parameter's gradient for [`Adam::step`].
+pub(crate) enum Grad<'a> {
+    /// A tensor (from a `GradStore`).
+    T(&'a Tensor),
+    /// Values computed by hand.
+    S(&'a [f32]),
+    /// No gradient: zero.
+    Zero,
+}
+
+/// Adam (weight decay 0) over a fixed, ordered list of parameters shared by
+/// `agents` agents, each agent's gradient norm clipped separately (as one
+/// optimizer per agent did). The moments sit in one buffer (`m`, `v`,
+/// parameter `i` at `offs[i]`) so that checkpoints hold them exactly; the
+/// step reads the gradients' storage and updates the parameters in place.
 #[derive(Debug, Clone)]
 pub(crate) struct Adam {
     pub(crate) name: String,
-    pub(crate) vars: Vec<(String, Var)>,
-    pub(crate) m: Vec<Vec<f32>>,
-    pub(crate) v: Vec<Vec<f32>>,
+    pub(crate) vars: Vec<(Var, Seg)>,
+    pub(crate) offs: Vec<usize>,
+    pub(crate) agents: usize,
+    pub(crate) m: Vec<f32>,
+    pub(crate) v: Vec<f32>,
     pub(crate) t: u64,
     pub(crate) lr: f64,
     pub(crate) clip: f64,
@@ -272,63 +929,212 @@ const BETA2: f32 = 0.999;
 const EPS: f32 = 1e-8;
 
 impl Adam {
-    pub(crate) fn new(name: &str, vars: Vec<(String, Var)>, lr: f64, clip: f64) -> Adam {
-        let m = vars
-            .iter()
-            .map(|(_, v)| vec![0.0; v.elem_count()])
-            .collect();
-        let v2 = vars
-            .iter()
-            .map(|(_, v)| vec![0.0; v.elem_count()])
-            .collect();
+    pub(crate) fn new(
+        name: &str,
+        vars: Vec<(Var, Seg)>,
+        agents: usize,
+        lr: f64,
+        clip: f64,
+    ) -> Adam {
+        let mut offs = Vec::with_capacity(vars.len());
+        let mut total = 0;
+        for (v, _) in &vars {
+            offs.push(total);
+            total += v.elem_count();
+        }
         Adam {
             name: name.to_string(),
             vars,
-            m,
-            v: v2,
+            offs,
+            agents,
+            m: vec![0.0; total],
+            v: vec![0.0; total],
             t: 0,
             lr,
             clip,
         }
     }
 
-    /// One step on the gradients of `grads` (variables without a gradient
-    /// count as zero). Returns the gradient norm before clipping.
-    pub(crate) fn step(&mut self, grads: &GradStore) -> CResult<f32> {
-        let mut gs = Vec::with_capacity(self.vars.len());
-        let mut sq = 0.0f64;
-        for (_, v) in &self.vars {
-            let g = match grads.get(v.as_tensor()) {
-                Some(g) => g.flatten_all()?.to_vec1::<f32>()?,
-                None => vec![0.0; v.elem_count()],
-            };
-            sq += g.iter().map(|&x| (x as f64) * (x as f64)).sum::<f64>();
-            gs.push(g);
+    /// One step on `grads` (one per parameter, in order). Returns each
+    /// agent's gradient norm before clipping.
+    pub(crate) fn step(&mut self, grads: &[Grad]) -> CResult<Vec<f32>> {
+        if grads.len() != self.vars.len() {
+            bail!(
+                "adam {}: {} gradients for {} parameters",
+                self.name,
+                grads.len(),
+                self.vars.len()
+            )
         }
-        let norm = sq.sqrt();
-        let scale = if self.clip > 0.0 && norm > self.clip {
-            (self.clip / norm) as f32
-        } else {
-            1.0
+        let c = self.agents;
+        let with = |g: &Grad, f: &mut dyn FnMut(Option<&[f32]>)| -> CResult<()> {
+            match g {
+                Grad::T(t) => read(t, |s| f(Some(s))),
+                Grad::S(s) => {
+                    f(Some(s));
+                    Ok(())
+                }
+                Grad::Zero => {
+                    f(None);
+                    Ok(())
+                }
+            }
         };
+        // Each agent's run of a parameter: `(agent, start, end)`, in order.
+        let runs = |seg: Seg, len: usize| -> Vec<(usize, usize, usize)> {
+            match seg {
+                Seg::Blocks => {
+                    let l = len / c;
+                    (0..c).map(|k| (k, k * l, (k + 1) * l)).collect()
+                }
+                Seg::Cols(h) => (0..len / (c * h))
+                    .flat_map(|row| {
+                        (0..c).map(move |k| (k, row * c * h + k * h, row * c * h + (k + 1) * h))
+                    })
+                    .collect(),
+            }
+        };
+        let mut sq = vec![0.0f64; c];
+        for (i, g) in grads.iter().enumerate() {
+            let (var, seg) = &self.vars[i];
+            let len = var.elem_count();
+            let mut local = vec![0.0f64; c];
+            let mut bad = false;
+            with(g, &mut |s| {
+                if let Some(s) = s {
+                    if s.len() != len {
+                        bad = true;
+                        return;
+                    }
+                    for (k, a, b) in runs(*seg, len) {
+                        local[k] += s[a..b]
+                            .iter()
+                            .map(|&x| (x as f64) * (x as f64))
+                            .sum::<f64>();
+                    }
+                }
+            })?;
+            if bad {
+                bail!("adam {}: gradient {i} has the wrong size", self.name)
+            }
+            for (t, l) in sq.iter_mut().zip(&local) {
+                *t += l;
+            }
+        }
+        let norms: Vec<f64> = sq.iter().map(|s| s.sqrt()).collect();
+        let scale: Vec<f32> = norms
+            .iter()
+            .map(|&n| {
+                if self.clip > 0.0 && n > self.clip {
+                    (self.clip / n) as f32
+                } else {
+                    1.0
+                }
+            })
+            .collect();
         self.t += 1;
         let bc1 = 1.0 - BETA1.powi(self.t.min(i32::MAX as u64) as i32);
         let bc2 = 1.0 - BETA2.powi(self.t.min(i32::MAX as u64) as i32);
         let lr = self.lr as f32;
-        for (i, (_, var)) in self.vars.iter().enumerate() {
-            let mut w = values(var)?;
-            let (m, v) = (&mut self.m[i], &mut self.v[i]);
-            for (k, wk) in w.iter_mut().enumerate() {
-                let g = gs[i][k] * scale;
-                m[k] = BETA1 * m[k] + (1.0 - BETA1) * g;
-                v[k] = BETA2 * v[k] + (1.0 - BETA2) * g * g;
-                let mh = m[k] / bc1;
-                let vh = v[k] / bc2;
-                *wk -= lr * mh / (vh.sqrt() + EPS);
-            }
-            set_values(var, w)?;
+        let k = AdamConsts { bc1, bc2, lr };
+        let update = |w: &mut [f32], m: &mut [f32], v: &mut [f32], g: Option<&[f32]>, sc: f32| {
+            adam_kernel(&k, w, m, v, g, sc)
+        };
+        for (i, g) in grads.iter().enumerate() {
+            let (var, seg) = self.vars[i].clone();
+            let len = var.elem_count();
+            let off = self.offs[i];
+            let (m, v) = (&mut self.m[off..off + len], &mut self.v[off..off + len]);
+            let rs = runs(seg, len);
+            let mut res = Ok(());
+            with(g, &mut |s| {
+                res = write(&var, |w| {
+                    for &(k, a, b) in &rs {
+                        update(
+                            &mut w[a..b],
+                            &mut m[a..b],
+                            &mut v[a..b],
+                            s.map(|s| &s[a..b]),
+                            scale[k],
+                        );
+                    }
+                });
+            })?;
+            res?;
         }
-        Ok(norm as f32)
+        Ok(norms.iter().map(|&n| n as f32).collect())
+    }
+}
+
+struct AdamConsts {
+    bc1: f32,
+    bc2: f32,
+    lr: f32,
+}
+
+/// The Adam update of one run of parameters; `g = None` is a zero gradient.
+/// The arithmetic is the per-tensor Adam's, element for element (no fused
+/// multiply-add), so results are the same whatever the vector width.
+fn adam_kernel(
+    k: &AdamConsts,
+    w: &mut [f32],
+    m: &mut [f32],
+    v: &mut [f32],
+    g: Option<&[f32]>,
+    sc: f32,
+) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2 (checked just above).
+            unsafe { adam_avx2(k, w, m, v, g, sc) };
+            return;
+        }
+    }
+    adam_plain(k, w, m, v, g, sc)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn adam_avx2(
+    k: &AdamConsts,
+    w: &mut [f32],
+    m: &mut [f32],
+    v: &mut [f32],
+    g: Option<&[f32]>,
+    sc: f32,
+) {
+    adam_plain(k, w, m, v, g, sc)
+}
+
+#[inline(always)]
+fn adam_plain(
+    k: &AdamConsts,
+    w: &mut [f32],
+    m: &mut [f32],
+    v: &mut [f32],
+    g: Option<&[f32]>,
+    sc: f32,
+) {
+    let one = |w: &mut f32, m: &mut f32, v: &mut f32, g: f32| {
+        let g = g * sc;
+        *m = BETA1 * *m + (1.0 - BETA1) * g;
+        *v = BETA2 * *v + (1.0 - BETA2) * g * g;
+        let mh = *m / k.bc1;
+        let vh = *v / k.bc2;
+        *w -= k.lr * mh / (vh.sqrt() + EPS);
+    };
+    match g {
+        Some(g) => {
+            for (((w, m), v), &g) in w.iter_mut().zip(m.iter_mut()).zip(v.iter_mut()).zip(g) {
+                one(w, m, v, g)
+            }
+        }
+        None => {
+            for ((w, m), v) in w.iter_mut().zip(m.iter_mut()).zip(v.iter_mut()) {
+                one(w, m, v, 0.0)
+            }
+        }
     }
 }
 
@@ -354,16 +1160,22 @@ pub(crate) fn masked_argmax(v: &[f32], ok: impl Fn(usize) -> bool) -> usize {
     best.map_or(v.len() - 1, |(i, _)| i)
 }
 
-/// One-hot rows `[n, a]` from indices.
-pub(crate) fn one_hot(idx: &[usize], a: usize) -> CResult<Tensor> {
+/// One-hot rows from indices, in `shape` (whose last dimension is `a`).
+pub(crate) fn one_hot_shaped(idx: &[usize], a: usize, shape: &[usize]) -> CResult<Tensor> {
     let mut v = vec![0.0f32; idx.len() * a];
     for (r, &i) in idx.iter().enumerate() {
         v[r * a + i] = 1.0;
     }
-    Tensor::from_vec(v, (idx.len(), a), &Device::Cpu)
+    Tensor::from_vec(v, shape, &Device::Cpu)
 }
 
-/// The masked straight-through Gumbel-softmax of `logits [n, a]`:
+/// One-hot rows `[n, a]` from indices.
+pub(crate) fn one_hot(idx: &[usize], a: usize) -> CResult<Tensor> {
+    one_hot_shaped(idx, a, &[idx.len(), a])
+}
+
+/// The masked straight-through Gumbel-softmax of `logits [.., a]` (any
+/// rank, rows in row-major order draw their noise in that order):
 /// forward the one-hot of `argmax(logits + mask_neg + g)`, backward the
 /// gradient of `softmax((logits + mask_neg + g) / temp)`. `mask_neg` holds 0
 /// for feasible actions and [`MASK_NEG`] for the others, so an infeasible
@@ -374,114 +1186,21 @@ pub(crate) fn st_gumbel_softmax(
     temp: f64,
     rng: &mut ChaCha8Rng,
 ) -> CResult<Tensor> {
-    let (n, a) = logits.dims2()?;
-    let g = Tensor::from_vec(gumbel(n * a, rng), (n, a), &Device::Cpu)?;
+    let dims = logits.dims().to_vec();
+    let a = *dims.last().expect("logits have a last dimension");
+    let count = logits.elem_count();
+    let g = Tensor::from_vec(gumbel(count, rng), dims.as_slice(), &Device::Cpu)?;
     let z = ((logits.add(mask_neg)?.add(&g))? / temp)?;
     // `softmax_last_dim` has no backward pass in candle-nn 0.11; this one does.
-    let soft = candle_nn::ops::softmax(&z, 1)?;
-    let zv = z.to_vec2::<f32>()?;
-    let idx: Vec<usize> = zv.iter().map(|row| masked_argmax(row, |_| true)).collect();
-    let hard = one_hot(&idx, a)?;
+    let soft = candle_nn::ops::softmax(&z, dims.len() - 1)?;
+    let idx: Vec<usize> = read(&z.contiguous()?, |zv| {
+        zv.chunks(a)
+            .map(|row| masked_argmax(row, |_| true))
+            .collect()
+    })?;
+    let hard = one_hot_shaped(&idx, a, &dims)?;
     hard.sub(&soft.detach())?.add(&soft)
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-    use rand::SeedableRng;
-
-    #[test]
-    fn gumbel_softmax_never_picks_a_masked_action_and_passes_gradient() {
-        let mut rng = ChaCha8Rng::seed_from_u64(3);
-        let mlp = Mlp::new(4, &[8], 5, &mut rng).unwrap();
-        let x = Tensor::from_vec(
-            (0..40).map(|i| (i as f32 * 0.37).sin()).collect::<Vec<_>>(),
-            (10, 4),
-            &Device::Cpu,
-        )
-        .unwrap();
-        let mut mneg = vec![0.0f32; 50];
-        for r in 0..10 {
-            for a in 0..5 {
-                if (r + a) % 3 == 0 && a != 4 {
-                    mneg[r * 5 + a] = MASK_NEG;
-                }
-            }
-        }
-        let mt = Tensor::from_vec(mneg.clone(), (10, 5), &Device::Cpu).unwrap();
-        for _ in 0..50 {
-            let y = st_gumbel_softmax(&mlp.forward(&x).unwrap(), &mt, 1.0, &mut rng).unwrap();
-            let yv = y.to_vec2::<f32>().unwrap();
-            for r in 0..10 {
-                let i = masked_argmax(&yv[r], |_| true);
-                assert_eq!(mneg[r * 5 + i], 0.0, "row {r} picked masked {i}");
-                assert!((yv[r].iter().sum::<f32>() - 1.0).abs() < 1e-4);
-            }
-        }
-        let y = st_gumbel_softmax(&mlp.forward(&x).unwrap(), &mt, 1.0, &mut rng).unwrap();
-        let w = Tensor::from_vec(
-            (0..50).map(|i| i as f32).collect::<Vec<_>>(),
-            (10, 5),
-            &Device::Cpu,
-        )
-        .unwrap();
-        let loss = y.mul(&w).unwrap().sum_all().unwrap();
-        let grads = loss.backward().unwrap();
-        let g = grads.get(mlp.layers[0].w.as_tensor()).unwrap();
-        let gn: f32 = g.sqr().unwrap().sum_all().unwrap().to_scalar().unwrap();
-        assert!(gn > 0.0, "no gradient reached the first layer");
-    }
-
-    #[test]
-    fn adam_reduces_a_quadratic_and_clips() {
-        let mut rng = ChaCha8Rng::seed_from_u64(1);
-        let l = Linear::new(3, 1, &mut rng).unwrap();
-        let x =
-            Tensor::from_vec(vec![1.0f32, 2.0, -1.0, 0.5, 0.0, 1.0], (2, 3), &Device::Cpu).unwrap();
-        let y = Tensor::from_vec(vec![3.0f32, -1.0], (2, 1), &Device::Cpu).unwrap();
-        let mut opt = Adam::new("t", l.params_vec("l"), 0.05, 0.5);
-        let loss0: f32 = l
-            .forward(&x)
-            .unwrap()
-            .sub(&y)
-            .unwrap()
-            .sqr()
-            .unwrap()
-            .mean_all()
-            .unwrap()
-            .to_scalar()
-            .unwrap();
-        for _ in 0..200 {
-            let loss = l
-                .forward(&x)
-                .unwrap()
-                .sub(&y)
-                .unwrap()
-                .sqr()
-                .unwrap()
-                .mean_all()
-                .unwrap();
-            opt.step(&loss.backward().unwrap()).unwrap();
-        }
-        let loss1: f32 = l
-            .forward(&x)
-            .unwrap()
-            .sub(&y)
-            .unwrap()
-            .sqr()
-            .unwrap()
-            .mean_all()
-            .unwrap()
-            .to_scalar()
-            .unwrap();
-        assert!(loss1 < 0.01 * loss0, "{loss0} -> {loss1}");
-    }
-
-    impl Linear {
-        fn params_vec(&self, p: &str) -> Vec<(String, Var)> {
-            let mut out = Vec::new();
-            self.params(p, &mut out);
-            out
-        }
-    }
-}
+mod tests;

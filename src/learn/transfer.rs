@@ -5,7 +5,6 @@
 //! the layers of old robot `k mod K_old`.
 
 use super::agent::Learner;
-use super::nets::set_values;
 use crate::error::{Error, Result};
 use safetensors::tensor::Dtype;
 use safetensors::SafeTensors;
@@ -72,7 +71,12 @@ pub(crate) fn transfer(learner: &mut dyn Learner, path: &Path) -> Result<Vec<Str
         if data.iter().any(|x| !x.is_finite()) {
             return Err(bad(format!("tensor {src} holds a non-finite value")));
         }
-        set_values(&var, data).map_err(|e| Error::Train(e.to_string()))?;
+        if !learner
+            .set_actor_param(&name, &data)
+            .map_err(|e| Error::Train(e.to_string()))?
+        {
+            continue;
+        }
         copied.push(format!("{name} <- {src}"));
     }
     learner
