@@ -1,6 +1,9 @@
-//! Gradient updates per second of each algorithm at the default sizes on the
-//! paper's case study (one update = critic and actor steps of every agent
-//! and the soft updates of their targets, on one minibatch).
+//! Gradient updates per second of each algorithm at the default sizes, on
+//! the paper's case study (2 robots) and on a 10-machine, 6-robot random
+//! line (one update = critic and actor steps of every agent and the soft
+//! updates of their targets, on one minibatch), and the critics' step alone
+//! (forward, backward, Adam) on the case study, to set beside
+//! `benches/critic_step_numpy.py`.
 //! Run: `cargo bench --bench train`.
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
@@ -13,22 +16,49 @@ use std::sync::Arc;
 #[global_allocator]
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
+fn line(name: &str) -> Arc<fmsched::line::Line> {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("examples/lines")
+        .join(name);
+    Arc::new(load_line(&path).expect("the line loads"))
+}
+
 fn updates(c: &mut Criterion) {
     if std::env::var_os("RAYON_NUM_THREADS").is_none() {
         std::env::set_var("RAYON_NUM_THREADS", "1");
     }
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/lines/paper-case-study.yaml");
-    let line = Arc::new(load_line(&path).expect("the case study loads"));
     let h = HyperParams::default();
-    let mut g = c.benchmark_group("train_update");
-    g.throughput(Throughput::Elements(1));
-    g.sample_size(20);
-    for algo in Algo::ALL {
-        let mut b = UpdateBench::new(&line, algo, ObsLayout::Extended, &h).expect("bench setup");
-        g.bench_function(algo.name(), |bench| {
-            bench.iter(|| b.update().expect("update"))
-        });
+    for (group, file, samples) in [
+        ("train_update", "paper-case-study.yaml", 20),
+        ("train_update_6robots", "ten-machines-six-robots.yaml", 10),
+    ] {
+        let line = line(file);
+        let mut g = c.benchmark_group(group);
+        g.throughput(Throughput::Elements(1));
+        g.sample_size(samples);
+        for algo in Algo::ALL {
+            // Set up only when the benchmark runs (a filter may skip it).
+            let mut b = None;
+            g.bench_function(algo.name(), |bench| {
+                let b = b.get_or_insert_with(|| {
+                    UpdateBench::new(&line, algo, ObsLayout::Extended, &h).expect("bench setup")
+                });
+                bench.iter(|| b.update().expect("update"))
+            });
+        }
+        g.finish();
     }
+    let line = line("paper-case-study.yaml");
+    let mut g = c.benchmark_group("critic_step");
+    g.sample_size(30);
+    let mut b = None;
+    g.bench_function("modified-maddpg-case-study-2-critics-batch-128", |bench| {
+        let b = b.get_or_insert_with(|| {
+            UpdateBench::new(&line, Algo::ModifiedMaddpg, ObsLayout::Extended, &h)
+                .expect("bench setup")
+        });
+        bench.iter(|| b.critic_step().expect("critic step"))
+    });
     g.finish();
 }
 

@@ -230,6 +230,17 @@ impl UpdateBench {
         })
     }
 
+    /// The critics' step alone (forward, backward, Adam) on a freshly
+    /// sampled minibatch.
+    pub fn critic_step(&mut self) -> Result<()> {
+        let b = self.t.replay.sample(self.t.h.batch, &mut self.rng);
+        self.t
+            .learner
+            .critic_step(&b)
+            .map(|_| ())
+            .map_err(|e| Error::Train(e.to_string()))
+    }
+
     /// One gradient update on a freshly sampled minibatch.
     pub fn update(&mut self) -> Result<()> {
         let b = self.t.replay.sample(self.t.h.batch, &mut self.rng);
