@@ -13,52 +13,11 @@
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use fmsched::config::load_line;
-use fmsched::env::{MachineState, PlantState};
+use fmsched::env::PlantBuf;
 use fmsched::policy::neural::{policy_bytes, random_policy, ActorKind, NeuralPolicy};
 use fmsched::{ObsLayout, Policy, Rule, RuleKind, Sim};
 use std::hint::black_box;
 use std::sync::Arc;
-
-/// An owned plant state, so that many states of an episode can be replayed.
-struct Owned {
-    time_s: f64,
-    machines: Vec<MachineState>,
-    buffer_parts: Vec<u32>,
-    buffer_free: Vec<u32>,
-    robot_machine: Vec<u32>,
-    robot_busy: Vec<u8>,
-    demand: Vec<f64>,
-    produced: Vec<f64>,
-}
-
-impl Owned {
-    fn of(ps: &PlantState<'_>) -> Owned {
-        Owned {
-            time_s: ps.time_s,
-            machines: ps.machines.to_vec(),
-            buffer_parts: ps.buffer_parts.to_vec(),
-            buffer_free: ps.buffer_free.to_vec(),
-            robot_machine: ps.robot_machine.to_vec(),
-            robot_busy: ps.robot_busy.to_vec(),
-            demand: ps.demand.to_vec(),
-            produced: ps.produced.to_vec(),
-        }
-    }
-    fn view(&self) -> PlantState<'_> {
-        PlantState {
-            time_s: self.time_s,
-            machines: &self.machines,
-            buffer_parts: &self.buffer_parts,
-            buffer_free: &self.buffer_free,
-            robot_machine: &self.robot_machine,
-            robot_busy: &self.robot_busy,
-            robot_dest: &[],
-            robot_free_at: &[],
-            demand: &self.demand,
-            produced: &self.produced,
-        }
-    }
-}
 
 fn bench(c: &mut Criterion) {
     let path = concat!(
@@ -82,11 +41,11 @@ fn bench(c: &mut Criterion) {
     let mut rule = Rule::new(RuleKind::FcfsBacklog);
     rule.reset(42);
     let mut mask = vec![false; line.n_actions()];
-    let mut states: Vec<(Owned, usize)> = Vec::new();
+    let mut states: Vec<(PlantBuf, usize)> = Vec::new();
     while !sim.done() {
         for k in 0..sim.pending().len() {
             let r = sim.pending()[k] as usize;
-            states.push((Owned::of(&sim.plant_state()), r));
+            states.push((PlantBuf::of(&sim.plant_state()), r));
             sim.action_mask(r, &mut mask);
             let a = rule.decide(&sim, r, &mask);
             sim.act(r, a).expect("the rule is feasible");

@@ -5,7 +5,7 @@
 //! decisions allocate nothing of their own, and writing is atomic.
 
 use fmsched::config::{load_line, parse_line};
-use fmsched::env::{MachineState, PlantState};
+use fmsched::env::{PlantBuf, PlantState};
 use fmsched::policy::neural::{
     policy_bytes, random_policy, write_policy, ActorKind, NeuralPolicy, PolicyMeta, PolicyTensors,
 };
@@ -654,49 +654,8 @@ fn decide_plant_agrees_with_policy_decide_over_episodes() {
     }
 }
 
-/// An owned copy of a plant state, to share states between threads.
-#[derive(Clone)]
-struct OwnedState {
-    time_s: f64,
-    machines: Vec<MachineState>,
-    buffer_parts: Vec<u32>,
-    buffer_free: Vec<u32>,
-    robot_machine: Vec<u32>,
-    robot_busy: Vec<u8>,
-    demand: Vec<f64>,
-    produced: Vec<f64>,
-}
-impl OwnedState {
-    fn of(ps: &PlantState<'_>) -> OwnedState {
-        OwnedState {
-            time_s: ps.time_s,
-            machines: ps.machines.to_vec(),
-            buffer_parts: ps.buffer_parts.to_vec(),
-            buffer_free: ps.buffer_free.to_vec(),
-            robot_machine: ps.robot_machine.to_vec(),
-            robot_busy: ps.robot_busy.to_vec(),
-            demand: ps.demand.to_vec(),
-            produced: ps.produced.to_vec(),
-        }
-    }
-    fn view(&self) -> PlantState<'_> {
-        PlantState {
-            time_s: self.time_s,
-            machines: &self.machines,
-            buffer_parts: &self.buffer_parts,
-            buffer_free: &self.buffer_free,
-            robot_machine: &self.robot_machine,
-            robot_busy: &self.robot_busy,
-            robot_dest: &[],
-            robot_free_at: &[],
-            demand: &self.demand,
-            produced: &self.produced,
-        }
-    }
-}
-
 /// States met along an episode under the fcfs-backlog rule, with a robot.
-fn episode_states(line: &Arc<Line>, seed: u64, max: usize) -> Vec<(OwnedState, usize)> {
+fn episode_states(line: &Arc<Line>, seed: u64, max: usize) -> Vec<(PlantBuf, usize)> {
     let mut sim = Sim::new(line.clone(), seed);
     let mut rule = fmsched::Rule::new(fmsched::RuleKind::FcfsBacklog);
     rule.reset(seed);
@@ -705,7 +664,7 @@ fn episode_states(line: &Arc<Line>, seed: u64, max: usize) -> Vec<(OwnedState, u
     while !sim.done() && out.len() < max {
         for k in 0..sim.pending().len() {
             let r = sim.pending()[k] as usize;
-            out.push((OwnedState::of(&sim.plant_state()), r));
+            out.push((PlantBuf::of(&sim.plant_state()), r));
             sim.action_mask(r, &mut mask);
             let a = rule.decide(&sim, r, &mask);
             sim.act(r, a).expect("the rule is feasible");

@@ -269,6 +269,13 @@ pub struct PlantBuf {
 }
 
 impl PlantBuf {
+    /// An owned copy of `state` (see [`copy_from`](PlantBuf::copy_from)).
+    pub fn of(state: &PlantState<'_>) -> PlantBuf {
+        let mut b = PlantBuf::default();
+        b.copy_from(state);
+        b
+    }
+
     /// Make this a copy of `state`, reusing memory. Arrays `state` does not
     /// report (`robot_dest`, `robot_free_at`) are filled in: every robot at
     /// its `robot_machine`, free now; an idle robot's `robot_free_at` is
