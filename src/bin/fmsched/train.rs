@@ -106,8 +106,8 @@ pub struct TrainArgs {
     /// Weight of the potential-based shaping term, 0 = off [default: 10].
     #[arg(long)]
     pub shaping: Option<f64>,
-    /// Let the learner idle a robot that has a feasible task (true/false)
-    /// [default: false, i.e. no idling].
+    /// Let the learner idle every robot that has a feasible task (true/false)
+    /// [default: false: only the last pending robot of an epoch may not wait].
     #[arg(long)]
     pub allow_idle: Option<bool>,
     /// Gradient-norm clip per network, 0 = none [default: 1].
@@ -119,10 +119,12 @@ pub struct TrainArgs {
     /// Episodes between checkpoints [default: 1].
     #[arg(long)]
     pub checkpoint_every: Option<u64>,
-    /// Demonstrator rule for the first episodes, or none [default: fcfs-backlog].
+    /// Demonstrator of the first episodes: rollout (the planner over the line's
+    /// best rule, or that rule where the planner does not beat it),
+    /// rollout:RULE, a rule, or none [default: rollout].
     #[arg(long)]
     pub demo: Option<String>,
-    /// Episodes driven by the demonstrator [default: 10].
+    /// Episodes driven by the demonstrator [default: 80].
     #[arg(long)]
     pub demo_episodes: Option<u64>,
     /// Fraction of each minibatch from the demonstrations [default: 0.25].
