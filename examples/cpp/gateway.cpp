@@ -73,11 +73,14 @@ int main(int argc, char **argv) {
         Gateway g;
         unsigned long decisions = 0, tasks = 0, agree = 0;
         while (!sim.done()) {
+            // The joint answer for the whole epoch, before any robot acts;
+            // each per-robot answer below must be the same.
+            const auto joint = policy.decide_epoch(line, g.read(sim.plant_state()));
             for (std::uint32_t r : sim.pending()) {
                 const FmsPlantState state = g.read(sim.plant_state());
                 const FmsAssignment a = policy.decide_state(line, state, r);
                 decisions++;
-                agree += policy.decide_sim(sim, r) == a.action;
+                agree += policy.decide_sim(sim, r) == a.action && joint[r].action == a.action;
                 tasks += a.machine >= 0;
                 sim.act(r, a.action);
             }
