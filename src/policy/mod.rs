@@ -41,16 +41,26 @@ pub trait Policy {
     /// already assigned. `mask` is the simulator's mask for it.
     fn decide(&mut self, sim: &Sim, robot: usize, mask: &[bool]) -> usize;
     /// Assign the epoch's pending robots through `epoch`. The default asks
-    /// [`decide`](Policy::decide) for each pending robot in robot order.
+    /// [`decide`](Policy::decide) for each pending robot in robot order
+    /// ([`decide_in_robot_order`]).
     fn decide_epoch(&mut self, epoch: &mut Epoch<'_>) -> Result<()> {
-        for k in 0..epoch.sim().pending().len() {
-            let r = epoch.sim().pending()[k] as usize;
-            let (sim, mask) = epoch.view(r);
-            let a = self.decide(sim, r, mask);
-            epoch.assign(r, a)?;
-        }
-        Ok(())
+        decide_in_robot_order(self, epoch)
     }
+}
+
+/// The vehicle-initiated joint decision: each pending robot in robot order
+/// gets `policy.decide` on the state the robots before it left.
+pub fn decide_in_robot_order<P: Policy + ?Sized>(
+    policy: &mut P,
+    epoch: &mut Epoch<'_>,
+) -> Result<()> {
+    for k in 0..epoch.sim().pending().len() {
+        let r = epoch.sim().pending()[k] as usize;
+        let (sim, mask) = epoch.view(r);
+        let a = policy.decide(sim, r, mask);
+        epoch.assign(r, a)?;
+    }
+    Ok(())
 }
 
 impl<P: Policy + ?Sized> Policy for Box<P> {

@@ -17,7 +17,7 @@
 //! takes the (machine, robot) pair whose travel plus service time is the
 //! shortest. The task on the machine is chosen as above.
 
-use super::{decide_from_epoch, Epoch, Policy};
+use super::{decide_from_epoch, decide_in_robot_order, Epoch, Policy};
 use crate::error::Result;
 use crate::line::Dest;
 use crate::props;
@@ -212,13 +212,7 @@ impl Policy for Rule {
 
     fn decide_epoch(&mut self, epoch: &mut Epoch<'_>) -> Result<()> {
         if !self.kind.workcenter_initiated() {
-            for k in 0..epoch.sim().pending().len() {
-                let r = epoch.sim().pending()[k] as usize;
-                let (sim, mask) = epoch.view(r);
-                let a = self.decide(sim, r, mask);
-                epoch.assign(r, a)?;
-            }
-            return Ok(());
+            return decide_in_robot_order(self, epoch);
         }
         loop {
             let Some(r0) = (0..epoch.sim().pending().len())
