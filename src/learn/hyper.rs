@@ -409,7 +409,7 @@ impl HyperParams {
         &self,
         line: &std::sync::Arc<crate::line::Line>,
     ) -> Option<Box<dyn crate::policy::Policy + Send>> {
-        use crate::policy::rollout::{Rollout, DEFAULT_FUTURES, DEFAULT_HORIZON_S};
+        use crate::policy::rollout::Rollout;
         if self.demo == "rollout" {
             return Some(Rollout::teacher_for(line));
         }
@@ -418,11 +418,7 @@ impl HyperParams {
             .strip_prefix("rollout:")
             .and_then(crate::policy::rules::RuleKind::from_name)
         {
-            return Some(Box::new(Rollout::new(
-                base,
-                DEFAULT_HORIZON_S,
-                DEFAULT_FUTURES,
-            )));
+            return Some(Box::new(Rollout::over(base)));
         }
         crate::policy::rules::RuleKind::from_name(&self.demo)
             .filter(|k| *k != crate::policy::rules::RuleKind::Random)

@@ -122,10 +122,15 @@ impl Rollout {
         }
     }
 
-    /// The default planner for `line`: over its best rule, with the default
-    /// look-ahead, futures and wait margin.
+    /// The planner over `base` with the default look-ahead, futures, waits
+    /// and confidence.
+    pub fn over(base: RuleKind) -> Rollout {
+        Rollout::new(base, DEFAULT_HORIZON_S, DEFAULT_FUTURES)
+    }
+
+    /// The default planner for `line`: [`over`](Rollout::over) its best rule.
     pub fn for_line(line: &Arc<Line>) -> Rollout {
-        Rollout::new(Rollout::best_base(line), DEFAULT_HORIZON_S, DEFAULT_FUTURES)
+        Rollout::over(Rollout::best_base(line))
     }
 
     /// Allow or forbid waits the base rule did not choose, and the margin
@@ -172,8 +177,8 @@ impl Rollout {
     /// robot on a long, lightly loaded line: `docs/learning.md`), and a
     /// teacher worse than a rule would only teach the learners that.
     pub fn teacher_for(line: &Arc<Line>) -> Box<dyn Policy + Send> {
-        let base = Rollout::best_base(line);
-        let mut planner = Rollout::new(base, DEFAULT_HORIZON_S, DEFAULT_FUTURES);
+        let mut planner = Rollout::for_line(line);
+        let base = planner.base();
         let p = mean_satisfaction(line, &mut planner, CHECK_SEED, CHECK_SHIFTS);
         let r = mean_satisfaction(line, &mut Rule::new(base), CHECK_SEED, CHECK_SHIFTS);
         if p > r {
