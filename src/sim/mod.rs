@@ -112,9 +112,17 @@ pub struct Sim {
     // Machines (plant-state layout).
     ms: Vec<MachineState>,
     op: Vec<Op>,
-    op_end: Vec<f64>,
+    /// When each pending event happens (`INF`: none), in the order
+    /// simultaneous events take: operation ends by machine, then failures and
+    /// repairs by machine (from `toggles`), robot arrivals by robot (from
+    /// `travels`), orders (from `orders`: one slot for Poisson demand, one
+    /// per type for deterministic demand). One array, so the next event is
+    /// one scan.
+    times: Vec<f64>,
+    toggles: usize,
+    travels: usize,
+    orders: usize,
     op_left: Vec<f64>,
-    toggle_at: Vec<f64>,
     fail_rng: Vec<Stream>,
     task_robot: Vec<u32>,
     task_load: Vec<i32>,
@@ -133,15 +141,12 @@ pub struct Sim {
     /// Per robot: when its current task is expected to end (travel plus
     /// service at decision time, failures not foreseen).
     robot_free_at: Vec<f64>,
-    travel_end: Vec<f64>,
     // Demand and production.
     demand: Vec<f64>,
     produced: Vec<f64>,
     released: Vec<f64>,
     demand_rng: Stream,
-    next_order: f64,
     next_order_type: usize,
-    next_det: Vec<f64>,
     // Statistics.
     status: Vec<MachineStatus>,
     status_since: Vec<f64>,
@@ -189,9 +194,19 @@ impl Sim {
             done: false,
             ms: vec![MachineState::default(); m],
             op: vec![Op::Idle; m],
-            op_end: vec![INF; m],
+            times: vec![
+                INF;
+                2 * m
+                    + n
+                    + match line.demand.process {
+                        DemandProcess::Poisson => 1,
+                        DemandProcess::Deterministic => n_l,
+                    }
+            ],
+            toggles: m,
+            travels: 2 * m,
+            orders: 2 * m + n,
             op_left: vec![0.0; m],
-            toggle_at: vec![INF; m],
             fail_rng: (0..m)
                 .map(|j| Stream::new(seed, rng::machine_stream(j)))
                 .collect(),
@@ -207,14 +222,11 @@ impl Sim {
             robot_busy: vec![0; n],
             robot_task: vec![0; n],
             robot_free_at: vec![0.0; n],
-            travel_end: vec![INF; n],
             demand: vec![0.0; n_l],
             produced: vec![0.0; n_l],
             released: vec![0.0; n_l],
             demand_rng: Stream::new(seed, rng::DEMAND_STREAM),
-            next_order: INF,
             next_order_type: 0,
-            next_det: vec![INF; n_l],
             status: vec![MachineStatus::Starved; m],
             status_since: vec![0.0; m],
             dirty: 0,
@@ -266,10 +278,10 @@ impl Sim {
                 product: -1,
             };
             self.op[j] = Op::Idle;
-            self.op_end[j] = INF;
+            self.times[j] = INF;
             self.op_left[j] = 0.0;
             self.fail_rng[j] = Stream::new(seed, rng::machine_stream(j));
-            self.toggle_at[j] = match line.machines[j].mtbf_s {
+            self.times[self.toggles + j] = match line.machines[j].mtbf_s {
                 Some(mtbf) => self.fail_rng[j].exponential(mtbf),
                 None => INF,
             };
@@ -295,7 +307,7 @@ impl Sim {
             self.robot_task[r] = line.robot_start[r] as u32;
             self.robot_free_at[r] = 0.0;
             self.robot_busy[r] = 0;
-            self.travel_end[r] = INF;
+            self.times[self.travels + r] = INF;
             self.robot_busy_s[r] = 0.0;
             self.robot_travel_s[r] = 0.0;
             self.acted[r] = false;
@@ -310,14 +322,17 @@ impl Sim {
         self.demand_rng = Stream::new(seed, rng::DEMAND_STREAM);
         match line.demand.process {
             DemandProcess::Poisson => {
-                self.next_det.fill(INF);
+                {
+                    let o = self.orders;
+                    self.times[o..].fill(INF)
+                };
                 self.schedule_order();
             }
             DemandProcess::Deterministic => {
-                self.next_order = INF;
+                self.times[self.orders] = INF;
                 for l in 0..n_l {
                     let rate = line.demand.rate_per_h * line.demand.mix[l];
-                    self.next_det[l] = if rate > 0.0 { 3600.0 / rate } else { INF };
+                    self.times[self.orders + l] = if rate > 0.0 { 3600.0 / rate } else { INF };
                 }
             }
         }
@@ -360,7 +375,7 @@ impl Sim {
         for j in 0..line.n_machines() {
             self.fail_rng[j] = Stream::new(seed, rng::machine_stream(j));
             let mc = &line.machines[j];
-            self.toggle_at[j] = if self.ms[j].up == 1 {
+            self.times[self.toggles + j] = if self.ms[j].up == 1 {
                 match mc.mtbf_s {
                     Some(mtbf) => self.t + self.fail_rng[j].exponential(mtbf),
                     None => INF,
@@ -390,9 +405,11 @@ impl Sim {
             done,
             ms,
             op,
-            op_end,
+            times,
+            toggles,
+            travels,
+            orders,
             op_left,
-            toggle_at,
             fail_rng,
             task_robot,
             task_load,
@@ -406,14 +423,11 @@ impl Sim {
             robot_busy,
             robot_task,
             robot_free_at,
-            travel_end,
             demand,
             produced,
             released,
             demand_rng,
-            next_order,
             next_order_type,
-            next_det,
             status,
             status_since,
             dirty,
@@ -440,7 +454,7 @@ impl Sim {
 
     fn schedule_order(&mut self) {
         let mean = 3600.0 / self.line.demand.rate_per_h;
-        self.next_order = self.t + self.demand_rng.exponential(mean);
+        self.times[self.orders] = self.t + self.demand_rng.exponential(mean);
         self.next_order_type = self.demand_rng.categorical(&self.line.demand.mix);
     }
 
@@ -512,7 +526,7 @@ impl Sim {
         let mut travel = self.robot_travel_s[r];
         if self.robot_busy[r] == 1 {
             busy += self.t - self.robot_busy_since[r];
-            if self.travel_end[r] < INF {
+            if self.times[self.travels + r] < INF {
                 travel += self.t - self.robot_travel_since[r];
             }
         }
@@ -843,7 +857,7 @@ impl Sim {
                 to: j,
             });
             self.op[j] = Op::AwaitRobot;
-            self.travel_end[robot] = self.t + dist;
+            self.times[self.travels + robot] = self.t + dist;
             self.robot_travel_since[robot] = self.t;
         } else {
             self.begin_service::<T>(j);
@@ -936,40 +950,42 @@ impl Sim {
     /// ends (by machine), failures and repairs (by machine), robot arrivals
     /// (by robot), orders; the end of the shift last.
     fn next_event(&self) -> (f64, Event) {
-        #[inline]
-        fn argmin(v: &[f64]) -> (f64, usize) {
-            let (mut best, mut k) = (INF, 0);
-            for (i, &t) in v.iter().enumerate() {
-                if t < best {
-                    best = t;
-                    k = i;
-                }
-            }
-            (best, k)
+        // The earliest time, the first slot on ties: the order above.
+        let (mut best, mut k) = (INF, usize::MAX);
+        for (i, &t) in self.times.iter().enumerate() {
+            let earlier = t < best;
+            best = if earlier { t } else { best };
+            k = if earlier { i } else { k };
         }
-        let mut best = (self.line.horizon_s, Event::Horizon);
-        let mut consider = |t: f64, e: Event| {
-            if t < best.0 || (t == best.0 && matches!(best.1, Event::Horizon)) {
-                best = (t, e);
-            }
+        // An event at the horizon still happens before the shift ends.
+        if !(best <= self.line.horizon_s) {
+            return (self.line.horizon_s, Event::Horizon);
+        }
+        let e = if k < self.toggles {
+            Event::OpEnd(k)
+        } else if k < self.travels {
+            Event::Toggle(k - self.toggles)
+        } else if k < self.orders {
+            Event::Arrive(k - self.travels)
+        } else {
+            Event::Order
         };
-        let (t, j) = argmin(&self.op_end);
-        consider(t, Event::OpEnd(j));
-        let (t, j) = argmin(&self.toggle_at);
-        consider(t, Event::Toggle(j));
-        let (t, r) = argmin(&self.travel_end);
-        consider(t, Event::Arrive(r));
-        match self.line.demand.process {
-            DemandProcess::Poisson => consider(self.next_order, Event::Order),
-            DemandProcess::Deterministic => consider(argmin(&self.next_det).0, Event::Order),
-        }
-        best
+        (best, e)
     }
 
     /// Recompute each machine's status, ready time and whether any task is
     /// feasible, after a change.
+    #[inline]
     fn refresh(&mut self) {
+        // Most calls find nothing changed since the last one.
+        if self.dirty != 0 {
+            self.refresh_dirty();
+        }
+    }
+
+    fn refresh_dirty(&mut self) {
         let mut dirty = std::mem::take(&mut self.dirty) & self.all_machines();
+        let bottleneck = self.line.bottleneck;
         while dirty != 0 {
             let j = dirty.trailing_zeros() as usize;
             dirty &= dirty - 1;
@@ -988,7 +1004,7 @@ impl Sim {
             if status != old {
                 let dt = self.t - self.status_since[j];
                 self.time_in[j][old as usize] += dt;
-                if j == self.line.bottleneck && old != MachineStatus::Busy {
+                if j == bottleneck && old != MachineStatus::Busy {
                     self.d_sc += dt;
                 }
                 self.status_since[j] = self.t;
@@ -1006,7 +1022,7 @@ impl Sim {
     }
 
     /// Machine `j`'s status and whether it is ready, from the state alone.
-    #[inline]
+    #[inline(always)]
     fn compute_status(&self, j: usize) -> (MachineStatus, bool) {
         let ms = self.ms[j];
         let op = self.op[j];
@@ -1045,7 +1061,7 @@ impl Sim {
             Event::OpEnd(j) => self.op_end_at::<T>(j),
             Event::Toggle(j) => self.toggle::<T>(j),
             Event::Arrive(r) => {
-                self.travel_end[r] = INF;
+                self.times[self.travels + r] = INF;
                 self.robot_travel_s[r] += self.t - self.robot_travel_since[r];
                 let j = self.robot_task[r] as usize;
                 self.robot_machine[r] = j as u32;
@@ -1071,14 +1087,14 @@ impl Sim {
             DemandProcess::Deterministic => {
                 // The earliest type due now (lowest index on ties).
                 let mut l = 0;
-                for k in 1..self.next_det.len() {
-                    if self.next_det[k] < self.next_det[l] {
+                for k in 1..self.times.len() - self.orders {
+                    if self.times[self.orders + k] < self.times[self.orders + l] {
                         l = k;
                     }
                 }
                 self.demand[l] += 1.0;
                 let rate = line.demand.rate_per_h * line.demand.mix[l];
-                self.next_det[l] = (self.demand[l] + 1.0) * 3600.0 / rate;
+                self.times[self.orders + l] = (self.demand[l] + 1.0) * 3600.0 / rate;
                 l
             }
         };
@@ -1095,16 +1111,16 @@ impl Sim {
             self.ms[j].up = 0;
             self.note::<T>(|_| TraceKind::Failure { machine: j });
             if self.op[j].timed() {
-                self.op_left[j] = self.op_end[j] - self.t;
-                self.op_end[j] = INF;
+                self.op_left[j] = self.times[j] - self.t;
+                self.times[j] = INF;
             }
-            self.toggle_at[j] = self.t + self.fail_rng[j].exponential(mttr);
+            self.times[self.toggles + j] = self.t + self.fail_rng[j].exponential(mttr);
         } else {
             self.ms[j].up = 1;
             self.note::<T>(|_| TraceKind::Repair { machine: j });
-            self.toggle_at[j] = self.t + self.fail_rng[j].exponential(mtbf);
+            self.times[self.toggles + j] = self.t + self.fail_rng[j].exponential(mtbf);
             if self.op[j].timed() {
-                self.op_end[j] = self.t + self.op_left[j];
+                self.times[j] = self.t + self.op_left[j];
             } else if self.op[j] == Op::AwaitRepair {
                 self.begin_service::<T>(j);
             }
@@ -1118,10 +1134,10 @@ impl Sim {
         }
         self.op[j] = op;
         if self.ms[j].up == 1 {
-            self.op_end[j] = self.t + duration;
+            self.times[j] = self.t + duration;
         } else {
             self.op_left[j] = duration;
-            self.op_end[j] = INF;
+            self.times[j] = INF;
         }
     }
 
@@ -1167,7 +1183,7 @@ impl Sim {
     }
 
     fn op_end_at<const T: bool>(&mut self, j: usize) {
-        self.op_end[j] = INF;
+        self.times[j] = INF;
         self.dirty |= 1 << j;
         match self.op[j] {
             Op::Processing => {
@@ -1293,7 +1309,7 @@ impl Sim {
             }
         }
         for j in 0..m {
-            if self.ms[j].up == 0 && self.op_end[j] < INF {
+            if self.ms[j].up == 0 && self.times[j] < INF {
                 return Err(format!("machine {j} is down but its operation is running"));
             }
             let robots_here = (0..line.n_robots())
