@@ -782,10 +782,11 @@ impl SCritic {
             let gt = Tensor::from_slice(&g, (c, n, no), &Device::Cpu)?;
             let gw = read(&inputs[i].transpose(1, 2)?.matmul(&gt)?, <[f32]>::to_vec)?;
             let mut gb = vec![0.0f32; c * no];
-            for (row_i, row) in g.chunks(no).enumerate() {
-                let k = row_i / n;
-                for (s, v) in gb[k * no..(k + 1) * no].iter_mut().zip(row) {
-                    *s += v;
+            for (gbk, gk) in gb.chunks_exact_mut(no).zip(g.chunks_exact(n * no)) {
+                for row in gk.chunks_exact(no) {
+                    for (s, v) in gbk.iter_mut().zip(row) {
+                        *s += v;
+                    }
                 }
             }
             out.push((gw, gb));
@@ -807,18 +808,24 @@ impl SCritic {
         let hd = w0 - h;
         let mut gz = vec![0.0f32; c * n * h];
         let mut gzd = zd.map(|_| vec![0.0f32; c * n * hd]);
-        for (i, row) in g0.chunks(w0).enumerate() {
-            for j in 0..h {
-                if z[i * h + j] > 0.0 {
-                    gz[i * h + j] = row[j];
-                }
+        // The ReLU's derivative (0 at 0) on each first layer's share.
+        let relu_back = |out: &mut [f32], pre: &[f32], g: &[f32]| {
+            for ((o, &p), &g) in out.iter_mut().zip(pre).zip(g) {
+                *o = if p > 0.0 { g } else { 0.0 };
             }
+        };
+        for (i, row) in g0.chunks_exact(w0).enumerate() {
+            relu_back(
+                &mut gz[i * h..(i + 1) * h],
+                &z[i * h..(i + 1) * h],
+                &row[..h],
+            );
             if let (Some(gzd), Some(zd)) = (gzd.as_mut(), zd) {
-                for j in 0..hd {
-                    if zd[i * hd + j] > 0.0 {
-                        gzd[i * hd + j] = row[h + j];
-                    }
-                }
+                relu_back(
+                    &mut gzd[i * hd..(i + 1) * hd],
+                    &zd[i * hd..(i + 1) * hd],
+                    &row[h..],
+                );
             }
         }
         Ok((loss, gz, gzd, out))
@@ -1145,10 +1152,18 @@ fn adam_plain(
     // and one division per element.
     let step = k.lr / k.bc1;
     let inv_sqrt_bc2 = 1.0 / k.bc2.sqrt();
+    // Moments below the smallest normal f32 are set to zero: a moment of a
+    // parameter whose gradient stays zero decays (by 0.9 a step for `m`)
+    // through the subnormal range, and arithmetic on subnormals costs the
+    // CPU a microcode assist of about a hundred cycles each (it made Adam a
+    // fifth of a critic step). The step such a moment gives, `lr * m /
+    // (sqrt(v) + eps)` with `m < 1.2e-38`, is below 1e-33 and changes no
+    // weight that is not itself that small.
+    let flush = |x: f32| if x.abs() < f32::MIN_POSITIVE { 0.0 } else { x };
     let one = |w: &mut f32, m: &mut f32, v: &mut f32, g: f32| {
         let g = g * sc;
-        *m = BETA1 * *m + (1.0 - BETA1) * g;
-        *v = BETA2 * *v + (1.0 - BETA2) * g * g;
+        *m = flush(BETA1 * *m + (1.0 - BETA1) * g);
+        *v = flush(BETA2 * *v + (1.0 - BETA2) * g * g);
         *w -= step * *m / (v.sqrt() * inv_sqrt_bc2 + EPS);
     };
     match g {
