@@ -793,10 +793,8 @@ impl SCritic {
             let gin = gt.matmul(&l.w.as_tensor().detach().transpose(1, 2)?)?;
             let mut gin = read(&gin, <[f32]>::to_vec)?;
             if i > 0 {
-                for (gv, p) in gin.iter_mut().zip(&pres[i - 1]) {
-                    if *p <= 0.0 {
-                        *gv = 0.0;
-                    }
+                for (gv, &p) in gin.iter_mut().zip(&pres[i - 1]) {
+                    *gv = if p <= 0.0 { 0.0 } else { *gv };
                 }
                 g = gin;
             } else {

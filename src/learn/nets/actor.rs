@@ -119,15 +119,21 @@ pub(crate) fn actor_loss_grads(
     let w0 = hh + hd;
     let mut z1 = vec![0.0f32; c * n * hh];
     let mut h0 = vec![0.0f32; c * n * w0];
-    for i in 0..c * n {
-        for j in 0..hh {
-            let v = b.zc[i * hh + j] + own[i * hh + j];
-            z1[i * hh + j] = v;
-            h0[i * w0 + j] = v.max(0.0);
+    for (i, (z1r, h0r)) in z1
+        .chunks_exact_mut(hh)
+        .zip(h0.chunks_exact_mut(w0))
+        .enumerate()
+    {
+        let zc = &b.zc[i * hh..(i + 1) * hh];
+        let ownr = &own[i * hh..(i + 1) * hh];
+        for (((z, h), &zc), &o) in z1r.iter_mut().zip(&mut h0r[..hh]).zip(zc).zip(ownr) {
+            let v = zc + o;
+            *z = v;
+            *h = v.max(0.0);
         }
         if let Some(zd) = &b.zd {
-            for j in 0..hd {
-                h0[i * w0 + hh + j] = zd[i * hd + j].max(0.0);
+            for (h, &v) in h0r[hh..].iter_mut().zip(&zd[i * hd..(i + 1) * hd]) {
+                *h = v.max(0.0);
             }
         }
     }
@@ -171,21 +177,19 @@ pub(crate) fn actor_loss_grads(
             <[f32]>::to_vec,
         )?;
         if i > 0 {
-            for (gv, p) in gin.iter_mut().zip(&c_pres[i - 1]) {
-                if *p < 0.0 {
-                    *gv = 0.0;
-                }
-            }
+            relu_back(&mut gin, &c_pres[i - 1]);
         }
         g = gin;
     }
     // At the first layer's state-action branch, then at the relaxed action.
     let mut gz = vec![0.0f32; c * n * hh];
-    for i in 0..c * n {
-        for j in 0..hh {
-            if z1[i * hh + j] >= 0.0 {
-                gz[i * hh + j] = g[i * w0 + j];
-            }
+    for ((gzr, z1r), gr) in gz
+        .chunks_exact_mut(hh)
+        .zip(z1.chunks_exact(hh))
+        .zip(g.chunks_exact(w0))
+    {
+        for ((o, &zv), &gv) in gzr.iter_mut().zip(z1r).zip(&gr[..hh]) {
+            *o = if zv >= 0.0 { gv } else { 0.0 };
         }
     }
     let gzt = Tensor::from_vec(gz, (c, n, hh), cpu)?;
@@ -210,10 +214,11 @@ pub(crate) fn actor_loss_grads(
         let gw = read(&inputs[i].transpose(1, 2)?.matmul(&gt)?, <[f32]>::to_vec)?;
         let mut gb = vec![0.0f32; c * no];
         read(&gt, |gv| {
-            for (row_i, row) in gv.chunks(no).enumerate() {
-                let k = row_i / n;
-                for (s, v) in gb[k * no..(k + 1) * no].iter_mut().zip(row) {
-                    *s += v;
+            for (gbk, gk) in gb.chunks_exact_mut(no).zip(gv.chunks_exact(n * no)) {
+                for row in gk.chunks_exact(no) {
+                    for (s, v) in gbk.iter_mut().zip(row) {
+                        *s += v;
+                    }
                 }
             }
         })?;
@@ -223,11 +228,7 @@ pub(crate) fn actor_loss_grads(
                 &gt.matmul(&l.w.as_tensor().detach().transpose(1, 2)?)?,
                 <[f32]>::to_vec,
             )?;
-            for (gv, p) in gin.iter_mut().zip(&pres[i - 1]) {
-                if *p < 0.0 {
-                    *gv = 0.0;
-                }
-            }
+            relu_back(&mut gin, &pres[i - 1]);
             g = gin;
         } else {
             break;
@@ -308,4 +309,13 @@ fn policy_terms_grad(
         }
     }
     loss as f32
+}
+
+/// The ReLU's derivative as this module takes it (1 at 0: only negative
+/// pre-activations stop the gradient), applied to `g` in place. A select,
+/// not a conditional store, so that it vectorises.
+fn relu_back(g: &mut [f32], pre: &[f32]) {
+    for (gv, &p) in g.iter_mut().zip(pre) {
+        *gv = if p < 0.0 { 0.0 } else { *gv };
+    }
 }
