@@ -17,6 +17,8 @@ use plotters::prelude::*;
 use std::path::Path;
 use std::sync::Once;
 
+pub mod study;
+
 const FONT: &[u8] = include_bytes!(concat!(
     env!("CARGO_MANIFEST_DIR"),
     "/assets/fonts/DejaVuSans.ttf"

@@ -13,6 +13,8 @@ mod gen_lines;
 mod report;
 mod simulate;
 #[cfg(feature = "train")]
+mod study;
+#[cfg(feature = "train")]
 mod train;
 
 use clap::{CommandFactory, FromArgMatches, Parser, Subcommand};
@@ -54,6 +56,11 @@ enum Command {
     /// or DQN (needs the default feature `train`).
     #[cfg(feature = "train")]
     Train(Box<train::TrainArgs>),
+    /// Run an experiment described by a YAML spec (training runs over
+    /// algorithms and seeds, evaluations, tables and figures), whole or as
+    /// one shard of N; `study merge` gathers shards (docs/study.md).
+    #[cfg(feature = "train")]
+    Study(Box<study::StudyArgs>),
 }
 
 /// Write `text` to stdout. A closed pipe (`fmsched ... | head`) ends the
@@ -129,6 +136,8 @@ fn main() -> ExitCode {
         Command::Report(a) => report::run(a),
         #[cfg(feature = "train")]
         Command::Train(a) => train::run(*a),
+        #[cfg(feature = "train")]
+        Command::Study(a) => study::run(*a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
