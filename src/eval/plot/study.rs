@@ -244,10 +244,7 @@ pub fn histograms(
             let cmax = counts.iter().copied().max().unwrap_or(1).max(1) as f64;
             let mut chart = ChartBuilder::on(panel)
                 .margin(10)
-                .caption(
-                    format!("{label}: {} values", xs.len()),
-                    (SANS, 14),
-                )
+                .caption(format!("{label}: {} values", xs.len()), (SANS, 14))
                 .x_label_area_size(36)
                 .y_label_area_size(50)
                 .build_cartesian_2d(lo..hi, 0.0..cmax * 1.15)
@@ -267,7 +264,10 @@ pub fn histograms(
             chart
                 .draw_series(counts.iter().enumerate().map(|(b, &n)| {
                     let x0 = lo + width * b as f64;
-                    Rectangle::new([(x0, 0.0), (x0 + width * 0.95, n as f64)], c.mix(0.7).filled())
+                    Rectangle::new(
+                        [(x0, 0.0), (x0 + width * 0.95, n as f64)],
+                        c.mix(0.7).filled(),
+                    )
                 }))
                 .map_err(s)?;
             chart
@@ -308,10 +308,21 @@ mod tests {
             produced: vec![1.0, 2.0],
             ci95: vec![Some(0.5), None],
         };
-        production_chart(&dir.join("p.png"), "t", &["A".into(), "B".into()], &[1.5, 1.5], &[p])
-            .unwrap();
-        histograms(&dir.join("h.png"), "t", "gain", &[("x".into(), vec![-1.0, 0.5, 2.0])])
-            .unwrap();
+        production_chart(
+            &dir.join("p.png"),
+            "t",
+            &["A".into(), "B".into()],
+            &[1.5, 1.5],
+            &[p],
+        )
+        .unwrap();
+        histograms(
+            &dir.join("h.png"),
+            "t",
+            "gain",
+            &[("x".into(), vec![-1.0, 0.5, 2.0])],
+        )
+        .unwrap();
         for f in ["c.png", "p.png", "h.png"] {
             let bytes = std::fs::read(dir.join(f)).unwrap();
             assert_eq!(&bytes[1..4], b"PNG", "{f}");

@@ -4,8 +4,8 @@
 
 use super::result::{Eval, RunResult};
 use super::spec::{self, Stable};
-use fmsched::eval::plot::study::{self as fig, CurveBand, Production};
 use fmsched::eval::plot::moving_average;
+use fmsched::eval::plot::study::{self as fig, CurveBand, Production};
 use fmsched::eval::{write_atomic, Stat, Summary};
 use fmsched::{EpisodeMetrics, Error, Line, Result, RuleKind};
 use std::collections::BTreeMap;
@@ -17,10 +17,13 @@ use std::path::Path;
 const MAX_PRODUCTION_FIGURES: usize = 8;
 
 /// "Episodes to stable reward" (docs/study.md): with `m_e` the trailing
-/// mean of the rewards of episodes `e-w+1..=e` (defined for `e >= w`) and
-/// `F = m_E` its value at the last episode `E`, the first episode `e >= w`
-/// such that `|m_k - F| <= tol * |F|` for every `k` in `e..=E` (`tol`
-/// absolute when `F = 0`). `None` with fewer than `w` episodes.
+/// mean of the rewards of episodes `e-w+1..=e` (defined for `e >= w`),
+/// `F = m_E` its value at the last episode `E`, and the band
+/// `b = max(tol * |F|, 2 * s / sqrt(w))` where `s` is the sample standard
+/// deviation of the last `w` rewards (so that shift-to-shift noise alone
+/// does not count as instability), the first episode `e >= w` such that
+/// `|m_k - F| <= b` for every `k` in `e..=E` (`tol` absolute when `F = 0`).
+/// `None` with fewer than `w` episodes.
 pub fn episodes_to_stable(rewards: &[f64], w: usize, tol: f64) -> Option<usize> {
     let e_last = rewards.len();
     if w == 0 || e_last < w {
@@ -34,7 +37,14 @@ pub fn episodes_to_stable(rewards: &[f64], w: usize, tol: f64) -> Option<usize> 
         m.push(sum / w as f64);
     }
     let f = *m.last().expect("at least one window");
-    let band = if f == 0.0 { tol } else { tol * f.abs() };
+    let last = &rewards[e_last - w..];
+    let noise = if w > 1 {
+        let ss: f64 = last.iter().map(|x| (x - f) * (x - f)).sum();
+        2.0 * (ss / (w - 1) as f64).sqrt() / (w as f64).sqrt()
+    } else {
+        0.0
+    };
+    let band = if f == 0.0 { tol } else { tol * f.abs() }.max(noise);
     // Walk back from the end while the trailing mean stays in the band.
     let mut first = m.len() - 1;
     while first > 0 && (m[first - 1] - f).abs() <= band {
@@ -92,7 +102,10 @@ fn load(dir: &Path) -> Result<Study> {
         let p = dir.join("runs").join(format!("{id}.json"));
         match std::fs::read_to_string(&p) {
             Ok(t) => runs.push(serde_json::from_str::<RunResult>(&t).map_err(|e| {
-                arg(p.display().to_string(), format!("not a study run result: {e}"))
+                arg(
+                    p.display().to_string(),
+                    format!("not a study run result: {e}"),
+                )
             })?),
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => missing.push(id.to_string()),
             Err(e) => return Err(io(&p, e)),
@@ -185,8 +198,11 @@ pub fn write(dir: &Path) -> Result<Vec<String>> {
 
 /// Training runs grouped by line, then by series (algorithm and start), in
 /// the spec's order.
-fn train_groups(st: &Study) -> Vec<(String, Vec<(String, Vec<&RunResult>)>)> {
-    let mut groups: Vec<(String, Vec<(String, Vec<&RunResult>)>)> = Vec::new();
+/// A line's training series: (label, the runs of its seeds).
+type Series<'a> = Vec<(String, Vec<&'a RunResult>)>;
+
+fn train_groups(st: &Study) -> Vec<(String, Series<'_>)> {
+    let mut groups: Vec<(String, Series<'_>)> = Vec::new();
     for r in st.runs.iter().filter(|r| r.kind == "train") {
         let g = match groups.iter().position(|g| g.0 == r.line) {
             Some(i) => i,
@@ -231,8 +247,9 @@ fn curves(st: &Study, dir: &Path) -> Result<(String, String, Vec<String>)> {
     );
     let mut md = format!(
         "# Training curves\n\nReward (Eq. 6) per episode; final level = mean reward of the last \
-         {w} episodes; stable = episodes to stable reward (trailing mean over {w} episodes within \
-         {tol}% of its final value from then on; docs/study.md). Mean ± 95% half-width over \
+         {w} episodes; stable = episodes to stable reward (from then on the trailing mean over {w} \
+         episodes stays within {tol}% of its final value, or within two standard errors of the \
+         last {w} rewards if wider; docs/study.md). Mean ± 95% half-width over \
          training seeds (Student t).\n",
         w = s.window,
         tol = s.tolerance * 100.0
@@ -275,7 +292,11 @@ fn curves(st: &Study, dir: &Path) -> Result<(String, String, Vec<String>)> {
                 "| {lab} | {} | {episodes} | {} | {} | {} |",
                 runs.len(),
                 pm(&fin, 1),
-                if st_stat.n > 0 { pm(&st_stat, 1) } else { "-".into() },
+                if st_stat.n > 0 {
+                    pm(&st_stat, 1)
+                } else {
+                    "-".into()
+                },
                 per_seed.join(" ")
             );
             bands.push(CurveBand {
@@ -352,7 +373,11 @@ fn transfer(st: &Study) -> Result<(String, String)> {
                 .iter()
                 .filter(|r| r.init.as_deref() == Some(start.as_str()))
                 .collect();
-            let stable = Stat::of(mine.iter().filter_map(|r| stable_of(r, s)).map(|e| e as f64));
+            let stable = Stat::of(
+                mine.iter()
+                    .filter_map(|r| stable_of(r, s))
+                    .map(|e| e as f64),
+            );
             let fin = Stat::of(mine.iter().map(|r| final_level(r, s.window)));
             let diff = if start == "scratch" || scratch.is_empty() {
                 None
@@ -360,7 +385,7 @@ fn transfer(st: &Study) -> Result<(String, String)> {
                 let b = by_seed(start);
                 Some(Stat::of(b.iter().filter_map(|(seed, e)| {
                     let base = scratch.get(seed).copied().flatten()?;
-                    Some(e.as_ref()? .to_owned() as f64 - base as f64)
+                    Some(e.as_ref()?.to_owned() as f64 - base as f64)
                 })))
             };
             let _ = writeln!(
@@ -381,7 +406,11 @@ fn transfer(st: &Study) -> Result<(String, String)> {
                 pm(&stable, 1),
                 pm(&fin, 1),
                 diff.map_or("-".into(), |d| if d.n > 0 {
-                    format!("{:+.1}{}", d.mean, d.ci95.map_or(String::new(), |c| format!(" ± {c:.1}")))
+                    format!(
+                        "{:+.1}{}",
+                        d.mean,
+                        d.ci95.map_or(String::new(), |c| format!(" ± {c:.1}"))
+                    )
                 } else {
                     "-".into()
                 })
@@ -420,7 +449,11 @@ fn seed_mean(evals: &[&Eval]) -> Vec<EpisodeMetrics> {
             let mut m = evals[0].episodes[i].metrics();
             if evals.len() > 1 {
                 let avg = |f: &dyn Fn(&EpisodeMetrics) -> f64| {
-                    evals.iter().map(|e| f(&e.episodes[i].metrics())).sum::<f64>() / k
+                    evals
+                        .iter()
+                        .map(|e| f(&e.episodes[i].metrics()))
+                        .sum::<f64>()
+                        / k
                 };
                 let vec_avg = |f: &dyn Fn(&EpisodeMetrics) -> &Vec<f64>| -> Vec<f64> {
                     let first = evals[0].episodes[i].metrics();
@@ -428,7 +461,12 @@ fn seed_mean(evals: &[&Eval]) -> Vec<EpisodeMetrics> {
                         .map(|l| {
                             evals
                                 .iter()
-                                .map(|e| f(&e.episodes[i].metrics()).get(l).copied().unwrap_or(f64::NAN))
+                                .map(|e| {
+                                    f(&e.episodes[i].metrics())
+                                        .get(l)
+                                        .copied()
+                                        .unwrap_or(f64::NAN)
+                                })
                                 .sum::<f64>()
                                 / k
                         })
@@ -517,7 +555,11 @@ fn production(st: &Study, dir: &Path) -> Result<ProductionOut> {
                 );
                 cells.push(pm(&s, 1));
             }
-            let (sat, att, tot) = (stat("satisfaction"), stat("attainment"), stat("total_satisfied"));
+            let (sat, att, tot) = (
+                stat("satisfaction"),
+                stat("attainment"),
+                stat("total_satisfied"),
+            );
             let _ = writeln!(
                 scsv,
                 "{key},{lab},{},{},{},{},{},{},{},{},{seed_sd}",
@@ -537,7 +579,11 @@ fn production(st: &Study, dir: &Path) -> Result<ProductionOut> {
                 cells.join(" | "),
                 pm(&sat, 4),
                 pm(&att, 4),
-                if seed_sd.is_empty() { "-".into() } else { format!("{:.4}", seed_sd.parse::<f64>().unwrap_or(f64::NAN)) }
+                if seed_sd.is_empty() {
+                    "-".into()
+                } else {
+                    format!("{:.4}", seed_sd.parse::<f64>().unwrap_or(f64::NAN))
+                }
             );
             demand = sm.demand.clone();
             bars.push(Production {
@@ -717,7 +763,10 @@ fn gains(st: &Study, dir: &Path) -> Result<Option<GainsOut>> {
             );
         }
     }
-    let _ = writeln!(md, "\nPer line: tables/gains.csv; line features: tables/gain-lines.csv.");
+    let _ = writeln!(
+        md,
+        "\nPer line: tables/gains.csv; line features: tables/gain-lines.csv."
+    );
     let name = "figures/gains.png".to_string();
     fig::histograms(
         &dir.join(&name),
@@ -734,11 +783,14 @@ mod tests {
 
     #[test]
     fn stable_is_the_first_episode_after_which_the_mean_stays_in_the_band() {
-        // Rises then stays at 100: with w = 2 the trailing means are
-        // 15, 35, 75, 100, 100, 100; final 100, band 5: first in band at
-        // episode 4 (mean of episodes 3-4).
+        // Rises then stays at 100: with w = 2 the trailing means at
+        // episodes 2..=7 are 15, 35, 75, 100, 100, 100; final 100, band 5:
+        // in the band from episode 5 (mean of episodes 4-5) on.
         let r = [10.0, 20.0, 50.0, 100.0, 100.0, 100.0, 100.0];
-        assert_eq!(episodes_to_stable(&r, 2, 0.05), Some(4));
+        assert_eq!(episodes_to_stable(&r, 2, 0.05), Some(5));
+        // Within 5% counts: 96 is in the band of 100.
+        let r = [10.0, 96.0, 100.0, 100.0];
+        assert_eq!(episodes_to_stable(&r, 1, 0.05), Some(2));
         // A dip late in the run moves it past the dip.
         let r = [100.0, 100.0, 100.0, 50.0, 100.0, 100.0, 100.0];
         assert_eq!(episodes_to_stable(&r, 1, 0.05), Some(5));
@@ -746,6 +798,16 @@ mod tests {
         let r = [-200.0, -110.0, -104.0, -100.0];
         assert_eq!(episodes_to_stable(&r, 1, 0.05), Some(3));
         assert_eq!(episodes_to_stable(&r, 5, 0.05), None);
+        // Noise around the final level widens the band to two standard
+        // errors of the last window: trailing means (w = 4) at episodes
+        // 4..=9 are -122.5, -77.5, -72.5, -82.5, -100, -100; s = 23.09, so
+        // the band is 23.09 rather than 5: episode 7 (-82.5) is in it,
+        // episode 6 (-72.5) is not.
+        let r = [
+            -300.0, -100.0, -80.0, -10.0, -120.0, -80.0, -120.0, -80.0, -120.0,
+        ];
+        assert_eq!(episodes_to_stable(&r, 4, 0.05), Some(7));
+        assert_eq!(episodes_to_stable(&r, 4, 0.5), Some(4));
         // Flat from the start: stable at the first full window.
         assert_eq!(episodes_to_stable(&[3.0; 6], 3, 0.01), Some(3));
     }

@@ -80,11 +80,11 @@ pub fn run(args: StudyArgs) -> Result<()> {
     let (Some(spec_path), Some(out)) = (args.spec, args.out) else {
         return Err(arg("SPEC", "give a spec file and --out DIR"));
     };
-    let plan = spec::load(&spec_path)?;
     let (shard, shards) = match &args.shard {
         Some(s) => spec::parse_shard(s, &|k| std::env::var(k).ok())?,
         None => (0, 1),
     };
+    let plan = spec::load(&spec_path)?;
     let mine: Vec<usize> = (0..plan.runs.len())
         .filter(|i| i % shards == shard)
         .collect();
@@ -243,7 +243,11 @@ fn execute(plan: &Plan, run: &Run, out: &Path, threads: usize, stop: &AtomicBool
             eval_on,
         } => {
             let l = &plan.lines[*line];
-            let t = plan.spec.training.as_ref().expect("training runs need training");
+            let t = plan
+                .spec
+                .training
+                .as_ref()
+                .expect("training runs need training");
             let work = out.join("work").join(id);
             mkdir(&work)?;
             let resume = work.join("checkpoint.safetensors").is_file();
@@ -283,8 +287,8 @@ fn execute(plan: &Plan, run: &Run, out: &Path, threads: usize, stop: &AtomicBool
             let text = std::fs::read_to_string(&csv).map_err(|e| io(&csv, e))?;
             let curve =
                 fmsched::eval::plot::CurvePoint::parse_csv(&text, &csv.display().to_string())?;
-            let policy_bytes = std::fs::read(&summary.policy_path)
-                .map_err(|e| io(&summary.policy_path, e))?;
+            let policy_bytes =
+                std::fs::read(&summary.policy_path).map_err(|e| io(&summary.policy_path, e))?;
             let policy = NeuralPolicy::load(&summary.policy_path)?;
             let mut evals = Vec::new();
             for &j in eval_on {
@@ -346,7 +350,11 @@ fn gather(from: &Path, to: &Path, sub: &str) -> Result<usize> {
     for p in entries {
         let bytes = std::fs::read(&p).map_err(|e| io(&p, e))?;
         let name = p.file_name().expect("a file name");
-        write_same(&dst.join(name), &bytes, &format!("{sub} file (from {})", p.display()))?;
+        write_same(
+            &dst.join(name),
+            &bytes,
+            &format!("{sub} file (from {})", p.display()),
+        )?;
         n += 1;
     }
     Ok(n)

@@ -324,7 +324,10 @@ fn plan(spec: Spec, bytes: Vec<u8>, file: &Path, base: &Path) -> fmsched::Result
             ));
         }
         if variants[..i].iter().any(|w| w.name == v.name) {
-            return Err(err(&format!("{f}.name"), format!("{} is given twice", v.name)));
+            return Err(err(
+                &format!("{f}.name"),
+                format!("{} is given twice", v.name),
+            ));
         }
         if let Some(r) = v.rate_per_h {
             if !(r.is_finite() && r > 0.0) {
@@ -532,7 +535,10 @@ fn plan(spec: Spec, bytes: Vec<u8>, file: &Path, base: &Path) -> fmsched::Result
             })?;
         }
         for (li, l) in lines.iter().enumerate() {
-            let v = variants.iter().find(|v| v.name == l.variant).expect("variant");
+            let v = variants
+                .iter()
+                .find(|v| v.name == l.variant)
+                .expect("variant");
             if v.policies_from.is_some() {
                 continue;
             }
@@ -592,7 +598,10 @@ fn plan(spec: Spec, bytes: Vec<u8>, file: &Path, base: &Path) -> fmsched::Result
 
 /// Which shard this process runs: `I/N` (0-based), or `auto` from the
 /// environment of a Slurm job array or a Kubernetes Indexed Job.
-pub fn parse_shard(arg: &str, env: &dyn Fn(&str) -> Option<String>) -> fmsched::Result<(usize, usize)> {
+pub fn parse_shard(
+    arg: &str,
+    env: &dyn Fn(&str) -> Option<String>,
+) -> fmsched::Result<(usize, usize)> {
     let bad = |m: String| Error::InvalidArgument {
         name: "--shard".into(),
         message: m,
@@ -602,48 +611,53 @@ pub fn parse_shard(arg: &str, env: &dyn Fn(&str) -> Option<String>) -> fmsched::
             .parse::<usize>()
             .map_err(|_| bad(format!("{what} = {v:?} is not a whole number")))
     };
-    let (i, n) = if arg == "auto" {
-        if let Some(id) = env("SLURM_ARRAY_TASK_ID") {
-            let id = num("SLURM_ARRAY_TASK_ID", &id)?;
-            let count = env("SLURM_ARRAY_TASK_COUNT").ok_or_else(|| {
-                bad("SLURM_ARRAY_TASK_ID is set but SLURM_ARRAY_TASK_COUNT is not".into())
-            })?;
-            let count = num("SLURM_ARRAY_TASK_COUNT", &count)?;
-            let min = match env("SLURM_ARRAY_TASK_MIN") {
-                Some(m) => num("SLURM_ARRAY_TASK_MIN", &m)?,
-                None => 0,
-            };
-            if let Some(max) = env("SLURM_ARRAY_TASK_MAX") {
-                let max = num("SLURM_ARRAY_TASK_MAX", &max)?;
-                if max + 1 < min || max + 1 - min != count {
-                    return Err(bad(format!(
-                        "the job array {min}-{max} has {count} tasks: give it consecutive \
+    let (i, n) =
+        if arg == "auto" {
+            if let Some(id) = env("SLURM_ARRAY_TASK_ID") {
+                let id = num("SLURM_ARRAY_TASK_ID", &id)?;
+                let count = env("SLURM_ARRAY_TASK_COUNT").ok_or_else(|| {
+                    bad("SLURM_ARRAY_TASK_ID is set but SLURM_ARRAY_TASK_COUNT is not".into())
+                })?;
+                let count = num("SLURM_ARRAY_TASK_COUNT", &count)?;
+                let min = match env("SLURM_ARRAY_TASK_MIN") {
+                    Some(m) => num("SLURM_ARRAY_TASK_MIN", &m)?,
+                    None => 0,
+                };
+                if let Some(max) = env("SLURM_ARRAY_TASK_MAX") {
+                    let max = num("SLURM_ARRAY_TASK_MAX", &max)?;
+                    if max + 1 < min || max + 1 - min != count {
+                        return Err(bad(format!(
+                            "the job array {min}-{max} has {count} tasks: give it consecutive \
                          indices (--array=0-{}), without a step",
-                        count.saturating_sub(1)
-                    )));
+                            count.saturating_sub(1)
+                        )));
+                    }
                 }
-            }
-            (id.checked_sub(min).ok_or_else(|| bad(format!("task {id} < min {min}")))?, count)
-        } else if let Some(idx) = env("JOB_COMPLETION_INDEX") {
-            let idx = num("JOB_COMPLETION_INDEX", &idx)?;
-            let count = env("FMSCHED_SHARDS").ok_or_else(|| {
+                (
+                    id.checked_sub(min)
+                        .ok_or_else(|| bad(format!("task {id} < min {min}")))?,
+                    count,
+                )
+            } else if let Some(idx) = env("JOB_COMPLETION_INDEX") {
+                let idx = num("JOB_COMPLETION_INDEX", &idx)?;
+                let count = env("FMSCHED_SHARDS").ok_or_else(|| {
                 bad("JOB_COMPLETION_INDEX is set but FMSCHED_SHARDS (the Job's completions) is not"
                     .into())
             })?;
-            (idx, num("FMSCHED_SHARDS", &count)?)
-        } else {
-            return Err(bad(
+                (idx, num("FMSCHED_SHARDS", &count)?)
+            } else {
+                return Err(bad(
                 "auto: neither SLURM_ARRAY_TASK_ID (a Slurm job array) nor JOB_COMPLETION_INDEX \
                  (a Kubernetes Indexed Job) is set"
                     .into(),
             ));
-        }
-    } else {
-        let (i, n) = arg
-            .split_once('/')
-            .ok_or_else(|| bad(format!("{arg:?}: expected I/N (e.g. 0/4) or auto")))?;
-        (num("I", i)?, num("N", n)?)
-    };
+            }
+        } else {
+            let (i, n) = arg
+                .split_once('/')
+                .ok_or_else(|| bad(format!("{arg:?}: expected I/N (e.g. 0/4) or auto")))?;
+            (num("I", i)?, num("N", n)?)
+        };
     if n == 0 || i >= n {
         return Err(bad(format!("shard {i} of {n}: need N >= 1 and 0 <= I < N")));
     }
@@ -729,7 +743,9 @@ mod tests {
             "{BASE}evaluation: {{episodes: 2, seed: 0, baseline: [rules]}}\n"
         )));
         assert!(m.contains("baseline"), "{m}");
-        let m = message(plan_of("name: t\nevaluation: {episodes: 2, seed: 0, baselines: [rules]}\n"));
+        let m = message(plan_of(
+            "name: t\nevaluation: {episodes: 2, seed: 0, baselines: [rules]}\n",
+        ));
         assert!(m.contains("lines"), "{m}");
     }
 
