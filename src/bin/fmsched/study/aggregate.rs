@@ -12,9 +12,9 @@ use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::Path;
 
-/// Figures of production per line are drawn for at most this many lines
-/// (a study of 100 random lines gets its tables and the gains figure).
-const MAX_PRODUCTION_FIGURES: usize = 8;
+/// Figures per line (curves, production) are drawn for at most this many
+/// lines (a study of 100 random lines gets its tables and the gains figure).
+const MAX_FIGURES: usize = 8;
 
 /// "Episodes to stable reward" (docs/study.md): with `m_e` the trailing
 /// mean of the rewards of episodes `e-w+1..=e` (defined for `e >= w`),
@@ -311,6 +311,9 @@ fn curves(st: &Study, dir: &Path) -> Result<(String, String, Vec<String>)> {
                 stable: (st_stat.n > 0).then_some(st_stat.mean),
             });
         }
+        if groups.len() > MAX_FIGURES {
+            continue;
+        }
         let name = format!("figures/curves-{line}.png");
         fig::curve_bands(
             &dir.join(&name),
@@ -592,7 +595,7 @@ fn production(st: &Study, dir: &Path) -> Result<ProductionOut> {
                 ci95: sm.produced_ci95.clone(),
             });
         }
-        if keys.len() <= MAX_PRODUCTION_FIGURES {
+        if keys.len() <= MAX_FIGURES {
             let name = format!("figures/production-{key}.png");
             fig::production_chart(
                 &dir.join(&name),
