@@ -28,6 +28,10 @@ else
   bin=$root/target/release/fmsched
 fi
 [ -x "$bin" ] || { echo "error: $bin is not an executable" >&2; exit 2; }
+"$bin" study --help >/dev/null 2>&1 || {
+  echo "error: $bin has no study command (build it with the default features)" >&2
+  exit 2
+}
 
 if ! command -v slurmctld >/dev/null || ! command -v slurmd >/dev/null || ! command -v munged >/dev/null; then
   say "installing slurm-wlm and munge"

@@ -55,6 +55,19 @@ pub fn episodes_to_stable(rewards: &[f64], w: usize, tol: f64) -> Option<usize> 
 
 use super::{arg, io};
 
+/// "Episodes to stable validation" (docs/study.md): the greedy policy's
+/// mean satisfaction on the fixed validation shifts, `(episode, value)` in
+/// order; the first validated episode from which every validation stays
+/// within `tol` (absolute) of the last one. `None` without validations.
+pub fn validations_to_stable(vals: &[(usize, f64)], tol: f64) -> Option<usize> {
+    let &(_, f) = vals.last()?;
+    let mut first = vals.len() - 1;
+    while first > 0 && (vals[first - 1].1 - f).abs() <= tol {
+        first -= 1;
+    }
+    Some(vals[first].0)
+}
+
 fn pm(s: &Stat, d: usize) -> String {
     match s.ci95 {
         Some(c) => format!("{:.d$} ± {c:.d$}", s.mean),
@@ -243,22 +256,25 @@ fn curves(st: &Study, dir: &Path) -> Result<(String, String, Vec<String>)> {
         return Ok((String::new(), String::new(), Vec::new()));
     }
     let mut csv = String::from(
-        "line,policy,seeds,episodes,final_reward,final_reward_ci95,stable_episode,stable_episode_ci95,stable_per_seed\n",
+        "line,policy,seeds,episodes,final_reward,final_reward_ci95,stable_episode,stable_episode_ci95,stable_per_seed,final_validation,final_validation_ci95,stable_validation_episode,stable_validation_episode_ci95,stable_validation_per_seed\n",
     );
     let mut md = format!(
         "# Training curves\n\nReward (Eq. 6) per episode; final level = mean reward of the last \
          {w} episodes; stable = episodes to stable reward (from then on the trailing mean over {w} \
          episodes stays within {tol}% of its final value, or within two standard errors of the \
-         last {w} rewards if wider; docs/study.md). Mean ± 95% half-width over \
-         training seeds (Student t).\n",
+         last {w} rewards if wider; docs/study.md). Validation = the greedy policy's mean \
+         satisfaction on the fixed validation shifts (the same shifts at every validation); \
+         stable validation = the first validated episode from which every validation stays \
+         within {vt} of the last. Mean ± 95% half-width over training seeds (Student t).\n",
         w = s.window,
-        tol = s.tolerance * 100.0
+        tol = s.tolerance * 100.0,
+        vt = s.validation_tolerance
     );
     let mut figs = Vec::new();
     for (line, series) in &groups {
         let _ = writeln!(
             md,
-            "\n## {line}\n\n| policy | seeds | episodes | final reward | episodes to stable | per seed |\n|---|---|---|---|---|---|"
+            "\n## {line}\n\n| policy | seeds | episodes | final reward | episodes to stable reward | per seed | final validation | episodes to stable validation | per seed |\n|---|---|---|---|---|---|---|---|---|"
         );
         let mut bands = Vec::new();
         for (lab, runs) in series {
@@ -277,27 +293,68 @@ fn curves(st: &Study, dir: &Path) -> Result<(String, String, Vec<String>)> {
                 })
                 .collect();
             let episodes = runs.iter().map(|r| r.curve.len()).max().unwrap_or(0);
+            let vals: Vec<Vec<(usize, f64)>> = runs
+                .iter()
+                .map(|r| {
+                    r.curve
+                        .iter()
+                        .filter_map(|c| c.validation.map(|v| (c.episode, v)))
+                        .collect()
+                })
+                .collect();
+            let vstable: Vec<Option<usize>> = vals
+                .iter()
+                .map(|v| validations_to_stable(v, s.validation_tolerance))
+                .collect();
+            let vs_stat = Stat::of(vstable.iter().flatten().map(|&e| e as f64));
+            let vfin = Stat::of(vals.iter().filter_map(|v| v.last().map(|x| x.1)));
+            let vper_seed: Vec<String> = runs
+                .iter()
+                .zip(&vstable)
+                .map(|(r, e)| {
+                    format!(
+                        "s{}:{}",
+                        r.seed.unwrap_or(0),
+                        e.map_or("-".to_string(), |e| e.to_string())
+                    )
+                })
+                .collect();
+            let opt = |st: &Stat, d: usize| {
+                if st.n > 0 {
+                    pm(st, d)
+                } else {
+                    "-".to_string()
+                }
+            };
             let _ = writeln!(
                 csv,
-                "{line},{lab},{},{episodes},{},{},{},{},{}",
+                "{line},{lab},{},{episodes},{},{},{},{},{},{},{},{},{},{}",
                 runs.len(),
                 csv_num(fin.mean),
                 csv_ci(&fin),
                 csv_num(st_stat.mean),
                 csv_ci(&st_stat),
-                per_seed.join(" ")
+                per_seed.join(" "),
+                csv_num(vfin.mean),
+                csv_ci(&vfin),
+                csv_num(vs_stat.mean),
+                csv_ci(&vs_stat),
+                vper_seed.join(" ")
             );
             let _ = writeln!(
                 md,
-                "| {lab} | {} | {episodes} | {} | {} | {} |",
+                "| {lab} | {} | {episodes} | {} | {} | {} | {} | {} | {} |",
                 runs.len(),
                 pm(&fin, 1),
-                if st_stat.n > 0 {
-                    pm(&st_stat, 1)
+                opt(&st_stat, 1),
+                per_seed.join(" "),
+                opt(&vfin, 4),
+                opt(&vs_stat, 1),
+                if vs_stat.n > 0 {
+                    vper_seed.join(" ")
                 } else {
                     "-".into()
-                },
-                per_seed.join(" ")
+                }
             );
             bands.push(CurveBand {
                 label: lab.clone(),
@@ -782,7 +839,22 @@ fn gains(st: &Study, dir: &Path) -> Result<Option<GainsOut>> {
 
 #[cfg(test)]
 mod tests {
-    use super::episodes_to_stable;
+    use super::{episodes_to_stable, validations_to_stable};
+
+    #[test]
+    fn stable_validation_is_the_first_from_which_all_stay_near_the_last() {
+        let v = [
+            (1, 0.80),
+            (3, 0.86),
+            (5, 0.87),
+            (7, 0.90),
+            (9, 0.872),
+            (11, 0.87),
+        ];
+        assert_eq!(validations_to_stable(&v, 0.005), Some(9));
+        assert_eq!(validations_to_stable(&v, 0.05), Some(3));
+        assert_eq!(validations_to_stable(&[], 0.05), None);
+    }
 
     #[test]
     fn stable_is_the_first_episode_after_which_the_mean_stays_in_the_band() {

@@ -97,6 +97,13 @@ pub struct Stable {
     pub window: usize,
     #[serde(default = "five_percent")]
     pub tolerance: f64,
+    /// Absolute, on the validation satisfaction.
+    #[serde(default = "half_a_point")]
+    pub validation_tolerance: f64,
+}
+
+fn half_a_point() -> f64 {
+    0.005
 }
 
 fn ten() -> usize {
@@ -111,6 +118,7 @@ impl Default for Stable {
         Stable {
             window: ten(),
             tolerance: five_percent(),
+            validation_tolerance: half_a_point(),
         }
     }
 }
@@ -439,6 +447,12 @@ fn plan(spec: Spec, bytes: Vec<u8>, file: &Path, base: &Path) -> fmsched::Result
         return Err(err(
             "stable.tolerance",
             format!("{} is not a fraction > 0", spec.stable.tolerance),
+        ));
+    }
+    if !(spec.stable.validation_tolerance.is_finite() && spec.stable.validation_tolerance >= 0.0) {
+        return Err(err(
+            "stable.validation_tolerance",
+            format!("{} is not a number >= 0", spec.stable.validation_tolerance),
         ));
     }
     // Training.
