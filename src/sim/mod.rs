@@ -171,6 +171,8 @@ pub struct Sim {
     // The epoch.
     pending: Vec<u32>,
     acted: Vec<bool>,
+    /// Per robot: pending and not yet acted in this epoch ([`Sim::awaits`]).
+    waiting: Vec<bool>,
     /// Per robot: the action applied in this epoch (wait until it acts).
     epoch_action: Vec<u32>,
     /// Decision epochs opened so far in the episode.
@@ -254,6 +256,7 @@ impl Sim {
             events: 0,
             pending: Vec::with_capacity(n),
             acted: vec![false; n],
+            waiting: vec![false; n],
             epoch_action: vec![0; n],
             epochs: 0,
             trace: Recorder(None),
@@ -311,6 +314,7 @@ impl Sim {
             self.robot_busy_s[r] = 0.0;
             self.robot_travel_s[r] = 0.0;
             self.acted[r] = false;
+            self.waiting[r] = false;
         }
         self.demand.fill(0.0);
         self.produced.fill(0.0);
@@ -322,10 +326,8 @@ impl Sim {
         self.demand_rng = Stream::new(seed, rng::DEMAND_STREAM);
         match line.demand.process {
             DemandProcess::Poisson => {
-                {
-                    let o = self.orders;
-                    self.times[o..].fill(INF)
-                };
+                let o = self.orders;
+                self.times[o..].fill(INF);
                 self.schedule_order();
             }
             DemandProcess::Deterministic => {
@@ -446,6 +448,7 @@ impl Sim {
             events,
             pending,
             acted,
+            waiting,
             epoch_action,
             epochs,
         );
@@ -482,7 +485,7 @@ impl Sim {
     }
     /// Whether `robot` is pending and has not acted yet in this epoch.
     pub fn awaits(&self, robot: usize) -> bool {
-        robot < self.acted.len() && !self.acted[robot] && self.pending.contains(&(robot as u32))
+        self.waiting.get(robot).copied().unwrap_or(false)
     }
     /// The actions applied in this epoch so far, per robot (wait for a robot
     /// that has not acted or is not pending): the epoch's joint assignment
@@ -807,6 +810,7 @@ impl Sim {
 
     fn apply<const T: bool>(&mut self, robot: usize, a: Action) {
         self.acted[robot] = true;
+        self.waiting[robot] = false;
         self.decisions += 1;
         self.epoch_action[robot] = a.encode(&self.line) as u32;
         if T {
@@ -931,6 +935,7 @@ impl Sim {
         self.epochs += 1;
         self.pending.clear();
         self.acted.fill(false);
+        self.waiting.fill(false);
         self.epoch_action.fill((self.line.n_actions() - 1) as u32);
         if self.done {
             return;
@@ -938,6 +943,7 @@ impl Sim {
         for r in 0..self.line.n_robots() {
             if self.robot_busy[r] == 0 {
                 self.pending.push(r as u32);
+                self.waiting[r] = true;
             }
         }
     }
@@ -950,17 +956,29 @@ impl Sim {
     /// ends (by machine), failures and repairs (by machine), robot arrivals
     /// (by robot), orders; the end of the shift last.
     fn next_event(&self) -> (f64, Event) {
-        // The earliest time, the first slot on ties: the order above.
-        let (mut best, mut k) = (INF, usize::MAX);
-        for (i, &t) in self.times.iter().enumerate() {
-            let earlier = t < best;
-            best = if earlier { t } else { best };
-            k = if earlier { i } else { k };
+        // The earliest time (four independent minima, so that the scan is
+        // not one chain of dependent compares; times are never NaN), then
+        // its first slot: ties go in the order above.
+        let mut lanes = [INF; 4];
+        let mut chunks = self.times.chunks_exact(4);
+        for c in &mut chunks {
+            for (m, &t) in lanes.iter_mut().zip(c) {
+                *m = if t < *m { t } else { *m };
+            }
         }
+        for &t in chunks.remainder() {
+            lanes[0] = if t < lanes[0] { t } else { lanes[0] };
+        }
+        let best = lanes.iter().fold(INF, |a, &b| if b < a { b } else { a });
         // An event at the horizon still happens before the shift ends.
         if !(best <= self.line.horizon_s) {
             return (self.line.horizon_s, Event::Horizon);
         }
+        let k = self
+            .times
+            .iter()
+            .position(|&t| t == best)
+            .expect("the minimum is in the array");
         let e = if k < self.toggles {
             Event::OpEnd(k)
         } else if k < self.travels {
@@ -1251,6 +1269,15 @@ impl Sim {
     /// Used by the property tests; cheap enough to call after every step.
     pub fn check_invariants(&self) -> std::result::Result<(), String> {
         let line = &self.line;
+        for r in 0..line.n_robots() {
+            let want = !self.acted[r] && self.pending.contains(&(r as u32));
+            if self.waiting[r] != want {
+                return Err(format!(
+                    "robot {r}: waiting {} but pending-and-not-acted is {want}",
+                    self.waiting[r]
+                ));
+            }
+        }
         if self.dirty == 0 {
             for j in 0..line.n_machines() {
                 let (status, ready) = self.compute_status(j);
