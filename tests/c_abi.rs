@@ -490,7 +490,10 @@ fn shared_library_soname_carries_the_abi_version() {
         .arg(lib_dir().join("libfmsched.so"))
         .output()
     else {
-        eprintln!("NOTICE: readelf not found; the SONAME check is skipped");
+        skipped(
+            "shared_library_soname_carries_the_abi_version",
+            "readelf (binutils) not found",
+        );
         return;
     };
     let dynamic = String::from_utf8_lossy(&out.stdout);
@@ -638,7 +641,10 @@ fn pkg_config_file_compiles_and_links_the_gateway() {
         .output()
         .is_err()
     {
-        eprintln!("NOTICE: pkg-config not found; the pkg-config check is skipped");
+        skipped(
+            "pkg_config_file_compiles_and_links_the_gateway",
+            "pkg-config not found",
+        );
         return;
     }
     // An install tree: <prefix>/include, <prefix>/lib, <prefix>/lib/pkgconfig.
@@ -682,13 +688,27 @@ fn pkg_config_file_compiles_and_links_the_gateway() {
     assert!(field(&out, "production")[0] > 0.0);
 }
 
+/// A check that cannot run here says so where it is seen: a `SKIPPED`
+/// line written straight to the process's stderr, which the test harness
+/// does not capture (it captures `eprintln!` of a passing test, which would
+/// make the skip silent), so it shows in `cargo test`'s output. With
+/// `FMSCHED_REQUIRE_TOOLS=1` (as `.ci/run` sets, having installed the tools)
+/// a skip is a failure instead.
+fn skipped(test: &str, why: &str) {
+    use std::io::Write;
+    if std::env::var_os("FMSCHED_REQUIRE_TOOLS").is_some_and(|v| v != "0") {
+        panic!("{test}: {why}, and FMSCHED_REQUIRE_TOOLS is set");
+    }
+    let _ = writeln!(std::io::stderr(), "SKIPPED {test}: {why}");
+}
+
 fn valgrind_available() -> bool {
     match Command::new("valgrind").arg("--version").output() {
         Ok(o) if o.status.success() => true,
         _ => {
-            eprintln!(
-                "NOTICE: valgrind not found; the leak and invalid-access checks are skipped \
-                 (install valgrind to run them)"
+            skipped(
+                "c_programs_are_clean_under_valgrind",
+                "valgrind not found (install it to run the leak and invalid-access checks)",
             );
             false
         }
@@ -739,7 +759,7 @@ fn c_programs_are_clean_under_valgrind() {
 #[test]
 fn cmake_package_builds_the_gateways() {
     if Command::new("cmake").arg("--version").output().is_err() {
-        eprintln!("NOTICE: cmake not found; the CMake package check is skipped");
+        skipped("cmake_package_builds_the_gateways", "cmake not found");
         return;
     }
     let build_dir = work_dir().join("cmake-build");

@@ -355,6 +355,35 @@ fn each_semantic_error_names_its_field_and_value() {
 }
 
 #[test]
+fn a_machine_field_names_the_machine_too() {
+    // machines[3] is S4: the message says so, the path stays the field's.
+    let mut d = case_def();
+    d.machines[3].load_s = -5.0;
+    d.machines[3].fail = Some((20.0, -1.0));
+    let is = issues(&d.to_yaml());
+    has(&is, "machines[3].load_s", &["-5", "(machine \"S4\")"]);
+    has(&is, "machines[3].mttr_min", &["-1", "(machine \"S4\")"]);
+    let text = Error::Config {
+        input: "bad.yaml".into(),
+        issues: is,
+    }
+    .to_string();
+    assert!(
+        text.contains("machines[3].load_s: must be a finite number > 0, got -5 (machine \"S4\")"),
+        "{text}"
+    );
+    // A message that already names it does not say it twice.
+    let mut d = case_def();
+    d.machines[2].processing = Proc::PerType(vec![("P1".into(), 50.0), ("P2".into(), 5.0)]);
+    let is = issues(&d.to_yaml());
+    let i = is
+        .iter()
+        .find(|i| i.path == "machines[2].processing_s.P2")
+        .expect("P2 is not routed through S3");
+    assert_eq!(i.message.matches("\"S3\"").count(), 1, "{i}");
+}
+
+#[test]
 fn all_errors_of_one_file_are_reported_at_once() {
     let mut d = case_def();
     d.products[0].1[1] = "S9".into();
@@ -448,6 +477,27 @@ fn yaml_syntax_error_names_line_and_column() {
     );
     let msg = yaml_error(&yaml);
     let want = format!("line {}, column", line_of("{capacity: 25}") + 1);
+    assert!(msg.contains(&want), "{msg} (want {want})");
+    // A tab indenting the line after a plain scalar: the scanner notices
+    // while reading the scalar and reports where the scalar began (line 2);
+    // the message names the tab's own line and column (line 3, column 1).
+    let yaml = base.replacen(
+        "name: paper-case-study\n",
+        "name: paper-case-study\n\thorizon_h: 8\n",
+        1,
+    );
+    let tab_line = line_of("name: paper-case-study") + 1;
+    let msg = yaml_error(&yaml);
+    let want = format!("found a tab at line {tab_line}, column 1");
+    assert!(msg.contains(&want), "{msg} (want {want})");
+    // Deeper in the file, after spaces of indentation.
+    let yaml = base.replacen(
+        "demand: {process: poisson, rate_per_h: 32, mix: [1, 1, 1]}",
+        "demand:\n  process: poisson\n \t rate_per_h: 32\n  mix: [1, 1, 1]",
+        1,
+    );
+    let msg = yaml_error(&yaml);
+    let want = format!("found a tab at line {}, column 2", line_of("demand:") + 2);
     assert!(msg.contains(&want), "{msg} (want {want})");
     // An unknown field, with its line.
     let msg = yaml_error(&base.replacen("travel_s: 5", "travel_s: 5\ncolour: red", 1));

@@ -53,18 +53,49 @@ pub fn parse_file(yaml: &str, source: &str) -> Result<LineFile> {
     };
     serde_saphyr::from_str_with_options::<LineFile>(yaml, options).map_err(|e| Error::Yaml {
         input: source.to_string(),
-        message: yaml_message(&e),
+        message: yaml_message(&e, yaml),
     })
 }
 
-fn yaml_message(e: &serde_saphyr::Error) -> String {
+fn yaml_message(e: &serde_saphyr::Error, yaml: &str) -> String {
     let text = e.to_string();
+    if let Some(fixed) = e
+        .location()
+        .and_then(|loc| tab_in_plain_scalar(&text, loc, yaml))
+    {
+        return fixed;
+    }
     match e.location() {
         Some(loc) if loc.line() > 0 && !text.contains("line") => {
             format!("line {} column {}: {text}", loc.line(), loc.column())
         }
         _ => text,
     }
+}
+
+/// The scanner reports a tab that indents the continuation of a plain
+/// scalar at the scalar's start, the line before the tab (e.g. `horizon_h:
+/// 8` on line 2 and a tab opening line 3 gives "found a tab at line 2"):
+/// name the tab's own line and column instead, the first tab in the
+/// indentation of a line after the reported one.
+fn tab_in_plain_scalar(text: &str, loc: serde_saphyr::Location, yaml: &str) -> Option<String> {
+    if !text.contains("while scanning a plain scalar, found a tab") || loc.line() == 0 {
+        return None;
+    }
+    let start = loc.line() as usize;
+    let (line, column) = yaml.lines().enumerate().skip(start).find_map(|(i, l)| {
+        let indent = l.len() - l.trim_start_matches([' ', '\t']).len();
+        l[..indent]
+            .chars()
+            .position(|c| c == '\t')
+            .map(|c| (i + 1, c + 1))
+    })?;
+    Some(format!(
+        "found a tab at line {line}, column {column}: YAML indents with spaces, not tabs \
+         (the value that begins at line {}, column {} continues on that line)",
+        loc.line(),
+        loc.column()
+    ))
 }
 
 /// Read and parse a line file. The file is read only up to

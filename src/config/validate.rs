@@ -215,6 +215,7 @@ pub fn validate(file: LineFile) -> Result<Line, Vec<Issue>> {
     let mut machines = Vec::with_capacity(m);
     for (j, mc) in file.machines.iter().enumerate() {
         let path = format!("machines[{j}]");
+        let first_issue = is.0.len();
         let mut processing_s = vec![0.0; l_count];
         match &mc.processing_s {
             ProcessingSpec::All(t) => {
@@ -288,6 +289,13 @@ pub fn validate(file: LineFile) -> Result<Line, Vec<Issue>> {
                 (None, 0.0)
             }
         };
+        // The index alone makes the reader count machines: name it too.
+        let quoted = format!("{:?}", mc.name);
+        for issue in &mut is.0[first_issue..] {
+            if !issue.message.contains(&quoted) {
+                issue.message.push_str(&format!(" (machine {quoted})"));
+            }
+        }
         machines.push(Machine {
             name: mc.name.clone(),
             processing_s,
