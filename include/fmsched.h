@@ -100,6 +100,11 @@ typedef enum FmsStatus {
      * Any other internal failure (e.g. the upper-bound LP).
      */
     FMS_INTERNAL_ERROR = 12,
+    /**
+     * An episode spent its event budget (`fms_sim_set_event_budget`)
+     * before the end of the shift; the sim is done until it is reset.
+     */
+    FMS_EVENT_BUDGET = 13,
 } FmsStatus;
 
 /**
@@ -882,9 +887,28 @@ enum FmsStatus fms_sim_act(struct FmsSim *sim,
  * that have not acted wait. Writes time, reward of the interval and whether
  * the shift has ended to `*out`. After the end it returns `done = 1` and a
  * reward of 0 again. Invalidates pointers from `fms_sim_plant_state`.
+ *
+ * Bounded work: when the episode spends its event budget
+ * (`fms_sim_set_event_budget`) the call stops there and fails with
+ * `FMS_EVENT_BUDGET` (the message names the seed, the events and the time
+ * reached; `*out` is untouched); the sim is then done, and every further
+ * advance fails the same way until `fms_sim_reset`.
  */
 enum FmsStatus fms_sim_advance(struct FmsSim *sim,
                                struct FmsStep *out);
+
+/**
+ * Let every episode of `sim` handle at most `max_events` events (orders,
+ * failures, repairs, operation ends, arrivals), from the episode's start;
+ * 0 restores the default, 1e8 (twice the most a line that passes
+ * validation may need: docs/c-abi.md, "Limits"). An episode that reaches
+ * it stops, and `fms_sim_advance` returns `FMS_EVENT_BUDGET`. The budget
+ * stays across `fms_sim_reset`. A host that must bound one call's time
+ * sets a smaller one (the simulator handles about 10 million events a
+ * second).
+ */
+enum FmsStatus fms_sim_set_event_budget(struct FmsSim *sim,
+                                        uint64_t max_events);
 
 /**
  * The episode's metrics (so far, if it has not ended) as JSON, the same

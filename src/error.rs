@@ -56,6 +56,19 @@ pub enum Error {
     /// The run was cancelled (Ctrl-C or a callback); what was saved is valid.
     #[error("cancelled")]
     Cancelled,
+    /// An episode spent its event budget (`Sim::set_event_budget`) before
+    /// the end of the shift: its events come too fast for its horizon.
+    #[error(
+        "episode seed {seed}: stopped at its event budget of {events} events, at t = {time_s:.1} s \
+         of a {horizon_s:.0} s horizon: the line's events (orders, failures, operations) come \
+         faster than an episode can simulate (docs/c-abi.md, \"Limits\")"
+    )]
+    EventBudget {
+        seed: u64,
+        events: u64,
+        time_s: f64,
+        horizon_s: f64,
+    },
 }
 
 impl Error {

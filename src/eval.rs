@@ -40,7 +40,8 @@ pub fn run_episode(
         policy.decide_epoch(&mut Epoch::strict(sim, mask))?;
         sim.advance();
     }
-    Ok(())
+    // An episode stopped at its event budget is an error, not a short shift.
+    sim.check_events()
 }
 
 /// Write `bytes` to `path` atomically and durably: a new temporary file
@@ -127,6 +128,25 @@ where
     P: Policy,
     F: Fn() -> Result<P> + Sync,
 {
+    run_episodes_budgeted(line, make, episodes, seed, threads, 0, progress)
+}
+
+/// [`run_episodes_timed`] with every episode's event budget
+/// ([`Sim::set_event_budget`]; 0 for the default): an episode that spends
+/// it fails the run with [`Error::EventBudget`].
+pub fn run_episodes_budgeted<P, F>(
+    line: &Arc<Line>,
+    make: F,
+    episodes: usize,
+    seed: u64,
+    threads: usize,
+    event_budget: u64,
+    progress: &(dyn Fn() + Sync),
+) -> Result<(Vec<EpisodeMetrics>, RunTimes)>
+where
+    P: Policy,
+    F: Fn() -> Result<P> + Sync,
+{
     let threads = threads.clamp(1, episodes.max(1));
     let next = AtomicUsize::new(0);
     // Once one thread fails the others stop taking episodes.
@@ -139,6 +159,7 @@ where
                     let run = || -> Result<Mine> {
                         let mut policy = make()?;
                         let mut sim = Sim::new(line.clone(), seed);
+                        sim.set_event_budget(event_budget);
                         let mut mask = Vec::new();
                         let mut mine = Vec::new();
                         let mut times = RunTimes::default();

@@ -572,6 +572,90 @@ fn bad_arguments_are_clear_errors() {
     );
 }
 
+/// Lines whose events come too fast for their horizon are refused up front
+/// (exit 2, naming the horizon and the suspects) rather than simulated for
+/// hours; an episode that meets its event budget stops with an error.
+#[test]
+fn event_storms_are_refused_and_an_episode_stops_at_its_event_budget() {
+    let case = std::fs::read_to_string(CASE).unwrap();
+    let dir = scratch("storms");
+    let storms = [
+        (
+            "orders",
+            case.replacen("rate_per_h: 32", "rate_per_h: 1e9", 1),
+        ),
+        (
+            "failures",
+            case.replace(
+                "mtbf_min: 16, mttr_min: 5",
+                "mtbf_min: 0.0001, mttr_min: 0.0001",
+            )
+            .replacen("horizon_h: 8", "horizon_h: 2000", 1),
+        ),
+        (
+            "operations",
+            case.replacen(
+                "{name: S1, processing_s: 60, load_s: 15, unload_s: 10,",
+                "{name: S1, processing_s: 0.001, load_s: 0.001, unload_s: 0.001,",
+                1,
+            )
+            .replacen("horizon_h: 8", "horizon_h: 5000", 1),
+        ),
+    ];
+    for (what, yaml) in storms {
+        assert_ne!(yaml, case, "{what}");
+        let path = write(&dir, &format!("{what}.yaml"), &yaml);
+        for args in [
+            vec!["check", path.as_str()],
+            vec![
+                "simulate",
+                path.as_str(),
+                "--policy",
+                "fcfs-backlog",
+                "-n",
+                "1",
+            ],
+        ] {
+            let o = fmsched(&args);
+            let err = stderr(&o);
+            assert_eq!(o.status.code(), Some(2), "{what} {args:?}: {err}");
+            assert!(
+                err.contains("horizon_h") && err.contains("events") && err.contains("5e7"),
+                "{what}: {err}"
+            );
+        }
+    }
+    // A budget below what the case study's shift needs: exit 1, naming the
+    // budget and the seed, nothing on stdout.
+    let o = fmsched(&[
+        "simulate",
+        CASE,
+        "--policy",
+        "fcfs-backlog",
+        "-n",
+        "2",
+        "--seed",
+        "9",
+        "--max-events",
+        "500",
+    ]);
+    let err = stderr(&o);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(err.contains("event budget of 500 events"), "{err}");
+    assert!(
+        err.contains("episode seed 9") || err.contains("episode seed 10"),
+        "{err}"
+    );
+    assert!(stdout(&o).is_empty());
+    let o = fmsched(&["simulate", CASE, "--policy", "random", "--max-events", "0"]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains("--max-events"), "{}", stderr(&o));
+    // The default budget leaves the case study alone.
+    let o = fmsched(&["simulate", CASE, "--policy", "fcfs-backlog", "-n", "1"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 #[test]
 fn policy_files_are_checked_against_the_line() {
     use fmsched::policy::neural::{random_policy, write_policy, ActorKind};

@@ -241,6 +241,33 @@ mod tests {
         let y = case_study().replacen("horizon_h: 8", "horizon_h: 90000", 1);
         let e = parse_line(&y, "<long>").unwrap_err().to_string();
         assert!(e.contains("horizon_h") && e.contains("events"), "{e}");
+        // Failures and repairs every few milliseconds.
+        let y = case_study()
+            .replace(
+                "mtbf_min: 16, mttr_min: 5",
+                "mtbf_min: 1e-4, mttr_min: 1e-4",
+            )
+            .replacen("horizon_h: 8", "horizon_h: 1000", 1);
+        let e = parse_line(&y, "<flicker>").unwrap_err().to_string();
+        assert!(
+            e.contains("mtbf_min/mttr_min") && e.contains("events"),
+            "{e}"
+        );
+        // Millisecond operations over half a year.
+        let y = case_study()
+            .replacen(
+                "processing_s: 60, load_s: 15, unload_s: 10",
+                "processing_s: 0.001, load_s: 0.001, unload_s: 0.001",
+                1,
+            )
+            .replacen("horizon_h: 8", "horizon_h: 4000", 1);
+        let line = parse_file(&y, "<fast>").map(validate::validate);
+        assert!(matches!(line, Ok(Err(_))), "accepted");
+        // Just below the limit is accepted: the bound is the estimate, not a
+        // guess about the line.
+        let y = case_study().replacen("horizon_h: 8", "horizon_h: 1000", 1);
+        let n = validate::episode_events(&parse_line(&y, "<ok>").unwrap());
+        assert!(n < validate::MAX_EPISODE_EVENTS, "{n}");
     }
 
     #[test]

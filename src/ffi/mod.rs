@@ -76,6 +76,9 @@ pub enum FmsStatus {
     FMS_TRAIN_ERROR = 11,
     /// Any other internal failure (e.g. the upper-bound LP).
     FMS_INTERNAL_ERROR = 12,
+    /// An episode spent its event budget (`fms_sim_set_event_budget`)
+    /// before the end of the shift; the sim is done until it is reset.
+    FMS_EVENT_BUDGET = 13,
 }
 
 /// An error on its way to the C caller.
@@ -116,6 +119,7 @@ impl From<Error> for FfiError {
             Error::Bound(_) => FmsStatus::FMS_INTERNAL_ERROR,
             Error::Train(_) => FmsStatus::FMS_TRAIN_ERROR,
             Error::Cancelled => FmsStatus::FMS_CANCELLED,
+            Error::EventBudget { .. } => FmsStatus::FMS_EVENT_BUDGET,
         };
         FfiError::new(status, e.to_string())
     }
@@ -488,6 +492,7 @@ pub extern "C" fn fms_status_name(status: i32) -> *const c_char {
         10 => c"FMS_PANIC",
         11 => c"FMS_TRAIN_ERROR",
         12 => c"FMS_INTERNAL_ERROR",
+        13 => c"FMS_EVENT_BUDGET",
         _ => c"FMS_UNKNOWN_STATUS",
     };
     s.as_ptr()
@@ -520,6 +525,7 @@ mod tests {
             FmsStatus::FMS_PANIC,
             FmsStatus::FMS_TRAIN_ERROR,
             FmsStatus::FMS_INTERNAL_ERROR,
+            FmsStatus::FMS_EVENT_BUDGET,
         ];
         for (i, s) in all.iter().enumerate() {
             assert_eq!(*s as i32, i as i32);

@@ -278,13 +278,21 @@ pub unsafe extern "C" fn fms_sim_act(sim: *mut FmsSim, robot: u32, action: u32) 
 /// that have not acted wait. Writes time, reward of the interval and whether
 /// the shift has ended to `*out`. After the end it returns `done = 1` and a
 /// reward of 0 again. Invalidates pointers from `fms_sim_plant_state`.
+///
+/// Bounded work: when the episode spends its event budget
+/// (`fms_sim_set_event_budget`) the call stops there and fails with
+/// `FMS_EVENT_BUDGET` (the message names the seed, the events and the time
+/// reached; `*out` is untouched); the sim is then done, and every further
+/// advance fails the same way until `fms_sim_reset`.
 #[no_mangle]
 pub unsafe extern "C" fn fms_sim_advance(sim: *mut FmsSim, out: *mut FmsStep) -> FmsStatus {
     ffi_boundary!("fms_sim_advance", {
         // SAFETY: the caller passes NULL or a live sim used by no one else.
         let s = unsafe { req_mut(sim, "sim") }?;
         let out = out_ptr(out, "out")?;
+        s.sim.check_events()?;
         let step = s.sim.advance();
+        s.sim.check_events()?;
         // SAFETY: checked by `out_ptr`.
         unsafe {
             *out = FmsStep {
@@ -293,6 +301,24 @@ pub unsafe extern "C" fn fms_sim_advance(sim: *mut FmsSim, out: *mut FmsStep) ->
                 done: step.done as u8,
             }
         };
+        Ok(())
+    })
+}
+
+/// Let every episode of `sim` handle at most `max_events` events (orders,
+/// failures, repairs, operation ends, arrivals), from the episode's start;
+/// 0 restores the default, 1e8 (twice the most a line that passes
+/// validation may need: docs/c-abi.md, "Limits"). An episode that reaches
+/// it stops, and `fms_sim_advance` returns `FMS_EVENT_BUDGET`. The budget
+/// stays across `fms_sim_reset`. A host that must bound one call's time
+/// sets a smaller one (the simulator handles about 10 million events a
+/// second).
+#[no_mangle]
+pub unsafe extern "C" fn fms_sim_set_event_budget(sim: *mut FmsSim, max_events: u64) -> FmsStatus {
+    ffi_boundary!("fms_sim_set_event_budget", {
+        // SAFETY: the caller passes NULL or a live sim used by no one else.
+        let s = unsafe { req_mut(sim, "sim") }?;
+        s.sim.set_event_budget(max_events);
         Ok(())
     })
 }

@@ -401,6 +401,7 @@ impl DemoJob {
                 let (r, done) = play.epoch(&mut sim, &line, &h, &mut who, eps, &mut rng)?;
                 play.push(&mut records, r, done);
             }
+            sim.check_events()?;
             let m = sim.metrics_without_bound();
             Ok(DemoRun {
                 records,
@@ -579,6 +580,7 @@ impl Trainer {
             play.push(&mut self.replay, r, done);
             self.after_push(false)?;
         }
+        self.sim.check_events()?;
         let m = self.sim.metrics_without_bound();
         Ok((play.total, m.satisfaction, m.produced.clone()))
     }

@@ -28,6 +28,7 @@
 //! Memory is fixed when the simulator is made: nothing in `act` or `advance`
 //! allocates, whatever the horizon.
 
+mod budget;
 mod metrics;
 pub mod rng;
 pub mod trace;
@@ -44,6 +45,13 @@ use std::sync::Arc;
 use trace::Recorder;
 
 const INF: f64 = f64::INFINITY;
+
+/// The events one episode may handle unless [`Sim::set_event_budget`] says
+/// otherwise: twice the most a valid line may need by the validation's
+/// estimate (`config::MAX_EPISODE_EVENTS`, 5e7), so a valid line never
+/// meets it, and about ten seconds of simulation at the simulator's speed,
+/// so no `advance` runs for hours should the estimate be wrong.
+pub const DEFAULT_EVENT_BUDGET: u64 = 100_000_000;
 
 /// What a machine is doing.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -172,6 +180,10 @@ pub struct Sim {
     epochs: u64,
     /// The event trace, when recording (see [`trace`]).
     trace: Recorder,
+    /// Most events the episode may handle ([`Sim::set_event_budget`]).
+    event_budget: u64,
+    /// The episode stopped at its event budget (it is `done` too).
+    out_of_events: bool,
 }
 
 impl Sim {
@@ -245,6 +257,8 @@ impl Sim {
             epoch_action: vec![0; n],
             epochs: 0,
             trace: Recorder(None),
+            event_budget: DEFAULT_EVENT_BUDGET,
+            out_of_events: false,
             line,
         };
         sim.reset(seed);
@@ -258,6 +272,7 @@ impl Sim {
         self.seed = seed;
         self.t = 0.0;
         self.done = false;
+        self.out_of_events = false;
         for j in 0..line.n_machines() {
             self.ms[j] = MachineState {
                 up: 1,
@@ -434,6 +449,8 @@ impl Sim {
             acted,
             epoch_action,
             epochs,
+            event_budget,
+            out_of_events,
         );
         // `trace` is not copied: a copy does not record.
     }
@@ -901,6 +918,9 @@ impl Sim {
                     }
                 }
                 self.t = t;
+            }
+            if self.events >= self.event_budget {
+                return self.stop_out_of_events();
             }
             self.events += 1;
             self.handle::<T>(e);

@@ -175,7 +175,9 @@ int main(int argc, char **argv) {
     CHECK(FMS_OK == 0 && FMS_NULL_ARGUMENT == 1 && FMS_INVALID_ARGUMENT == 2 &&
           FMS_CONFIG_ERROR == 3 && FMS_IO_ERROR == 4 && FMS_POLICY_ERROR == 5 &&
           FMS_INFEASIBLE_ACTION == 6 && FMS_BUFFER_TOO_SMALL == 7 && FMS_CANCELLED == 8 &&
-          FMS_UNSUPPORTED == 9 && FMS_PANIC == 10);
+          FMS_UNSUPPORTED == 9 && FMS_PANIC == 10 && FMS_TRAIN_ERROR == 11 &&
+          FMS_INTERNAL_ERROR == 12 && FMS_EVENT_BUDGET == 13);
+    CHECK(strcmp(fms_status_name(FMS_EVENT_BUDGET), "FMS_EVENT_BUDGET") == 0);
 
     /* ---- lines ---- */
     {
@@ -729,6 +731,46 @@ int main(int argc, char **argv) {
     rules_done:
         fms_policy_free(rule);
         fms_policy_free(planner);
+    }
+
+    /* ---- the event budget: an episode that spends it stops, and advance
+       says so (FMS_EVENT_BUDGET, *out untouched) until a reset ---- */
+    {
+        FmsSim *b = NULL;
+        FmsStep step, sentinel = {-1.0, -1.0, 7};
+        FmsStatus st = FMS_OK;
+        uint8_t done = 0;
+        int advances = 0;
+        EXPECT(fms_sim_set_event_budget(NULL, 10), FMS_NULL_ARGUMENT, "sim");
+        CHECK(fms_sim_new(line, 5, &b) == FMS_OK);
+        if (!b) goto end;
+        CHECK(fms_sim_set_event_budget(b, 300) == FMS_OK);
+        /* Every robot waits: each advance runs to the next epoch. */
+        while (advances < 100000) {
+            step = sentinel;
+            st = fms_sim_advance(b, &step);
+            advances++;
+            if (st != FMS_OK || step.done) break;
+        }
+        CHECK(st == FMS_EVENT_BUDGET);
+        CHECK(step.time_s == -1.0 && step.reward == -1.0 && step.done == 7);
+        CHECK(strstr(fms_last_error(), "fms_sim_advance") != NULL);
+        CHECK(strstr(fms_last_error(), "event budget of 300 events") != NULL);
+        CHECK(strstr(fms_last_error(), "seed 5") != NULL);
+        CHECK(fms_sim_done(b, &done) == FMS_OK && done == 1);
+        step = sentinel;
+        EXPECT(fms_sim_advance(b, &step), FMS_EVENT_BUDGET, "event budget");
+        CHECK(step.done == 7);
+        /* A reset starts a new episode under the same budget; 0 restores the
+           default, under which the case study's shift ends normally. */
+        CHECK(fms_sim_reset(b, 5) == FMS_OK);
+        CHECK(fms_sim_set_event_budget(b, 0) == FMS_OK);
+        for (advances = 0; advances < 100000; advances++) {
+            st = fms_sim_advance(b, &step);
+            if (st != FMS_OK || step.done) break;
+        }
+        CHECK(st == FMS_OK && step.done == 1);
+        fms_sim_free(b);
     }
 
 end:

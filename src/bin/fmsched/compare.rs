@@ -65,6 +65,7 @@ pub fn run(args: CompareArgs) -> Result<()> {
             episodes,
             args.run.seed,
             threads,
+            args.run.max_events,
             !args.run.no_progress,
         )?);
     }

@@ -148,6 +148,7 @@ pub fn run(args: ReportArgs) -> Result<()> {
                 episodes,
                 args.run.seed,
                 threads,
+                args.run.max_events,
                 !args.run.no_progress,
             )?;
             row.push(

@@ -81,6 +81,12 @@ pub struct RunArgs {
     /// Never show the progress bar.
     #[arg(long)]
     pub no_progress: bool,
+    /// Stop with an error when an episode handles more events than this
+    /// (orders, failures, repairs, operation ends, arrivals) before its
+    /// shift ends [default: 1e8, twice the most a valid line needs].
+    #[arg(long, value_name = "N", default_value_t = fmsched::sim::DEFAULT_EVENT_BUDGET,
+          value_parser = clap::value_parser!(u64).range(1..))]
+    pub max_events: u64,
 }
 
 /// A policy named on the command line.
@@ -209,6 +215,7 @@ pub(crate) fn run_batch(
     episodes: usize,
     seed: u64,
     threads: usize,
+    event_budget: u64,
     show_progress: bool,
 ) -> Result<Batch> {
     let progress = Progress::new(
@@ -220,21 +227,34 @@ pub(crate) fn run_batch(
     let run = match choice {
         Choice::Rule(kind) => {
             let kind = *kind;
-            eval::run_episodes_timed(
+            eval::run_episodes_budgeted(
                 line,
                 move || Ok(Rule::new(kind)),
                 episodes,
                 seed,
                 threads,
+                event_budget,
                 &tick,
             )
         }
-        Choice::Neural(policy) => {
-            eval::run_episodes_timed(line, || Ok(policy.clone()), episodes, seed, threads, &tick)
-        }
-        Choice::Rollout(p) => {
-            eval::run_episodes_timed(line, || Ok(p.clone()), episodes, seed, threads, &tick)
-        }
+        Choice::Neural(policy) => eval::run_episodes_budgeted(
+            line,
+            || Ok(policy.clone()),
+            episodes,
+            seed,
+            threads,
+            event_budget,
+            &tick,
+        ),
+        Choice::Rollout(p) => eval::run_episodes_budgeted(
+            line,
+            || Ok(p.clone()),
+            episodes,
+            seed,
+            threads,
+            event_budget,
+            &tick,
+        ),
     };
     let wall_s = t0.elapsed().as_secs_f64();
     progress.finish();
@@ -285,10 +305,17 @@ pub fn run(args: SimulateArgs) -> Result<()> {
         episodes,
         args.run.seed,
         threads,
+        args.run.max_events,
         !args.run.no_progress,
     )?;
     if args.trace.is_some() || args.gantt.is_some() {
-        let sim = traced_episode(&line, &choice, args.run.seed, &metrics[0])?;
+        let sim = traced_episode(
+            &line,
+            &choice,
+            args.run.seed,
+            args.run.max_events,
+            &metrics[0],
+        )?;
         if let Some(path) = &args.trace {
             let mut text = serde_json::json!({
                 "t": 0.0,
@@ -349,10 +376,12 @@ fn traced_episode(
     line: &Arc<Line>,
     choice: &Choice,
     seed: u64,
+    event_budget: u64,
     ran: &EpisodeMetrics,
 ) -> Result<Sim> {
     let mut sim = Sim::new(line.clone(), seed);
     sim.record_trace(true);
+    sim.set_event_budget(event_budget);
     let mut mask = Vec::new();
     match choice {
         Choice::Rule(kind) => eval::run_episode(&mut sim, &mut Rule::new(*kind), seed, &mut mask)?,
