@@ -130,6 +130,96 @@ typedef enum FmsObsLayout {
 } FmsObsLayout;
 
 /**
+ * `FmsTrainProgress.phase`: what a progress call reports.
+ */
+typedef enum FmsTrainPhase {
+    /**
+     * An episode has ended (and its validation, if one was due); the
+     * figures are the episode's.
+     */
+    FMS_PHASE_EPISODE = 0,
+    /**
+     * Before the first episode, checking the `rollout` demonstrator:
+     * `phase_done` of `phase_total` shifts simulated.
+     */
+    FMS_PHASE_DEMONSTRATOR = 1,
+    /**
+     * Validating the greedy policy after episode `episode`: `phase_done`
+     * of `phase_total` validation shifts finished.
+     */
+    FMS_PHASE_VALIDATION = 2,
+} FmsTrainPhase;
+
+/**
+ * `FmsTraceEvent.kind`; `fms_trace_kind_name` gives the name the JSON
+ * trace of `fmsched simulate --trace` uses. New kinds may be appended.
+ */
+typedef enum FmsTraceKind {
+    /**
+     * A unit of `product` was ordered.
+     */
+    FMS_TRACE_ORDER = 0,
+    /**
+     * `machine` went down.
+     */
+    FMS_TRACE_FAILURE = 1,
+    /**
+     * `machine` was repaired.
+     */
+    FMS_TRACE_REPAIR = 2,
+    /**
+     * `robot` was given `action` at decision epoch `epoch`: serve
+     * `machine` and load `product` (-1: unload only), or wait (`machine`
+     * -1).
+     */
+    FMS_TRACE_DECISION = 3,
+    /**
+     * `robot` left machine `from` for machine `to`.
+     */
+    FMS_TRACE_TRAVEL_START = 4,
+    /**
+     * `robot` arrived at `machine`.
+     */
+    FMS_TRACE_ARRIVAL = 5,
+    /**
+     * `robot` began unloading `product` from `machine`.
+     */
+    FMS_TRACE_UNLOAD_START = 6,
+    FMS_TRACE_UNLOAD_END = 7,
+    /**
+     * `robot` began loading `product` onto `machine`.
+     */
+    FMS_TRACE_LOAD_START = 8,
+    FMS_TRACE_LOAD_END = 9,
+    /**
+     * `machine` began processing `product`.
+     */
+    FMS_TRACE_PROCESSING_START = 10,
+    FMS_TRACE_PROCESSING_END = 11,
+    /**
+     * A part of `product` unloaded from machine `from` entered `buffer`.
+     */
+    FMS_TRACE_INTO_BUFFER = 12,
+    /**
+     * A unit of `product` left the line from `machine`.
+     */
+    FMS_TRACE_PRODUCED = 13,
+    /**
+     * `robot`'s task at `machine` ended.
+     */
+    FMS_TRACE_TASK_END = 14,
+    /**
+     * `machine`'s status is `status` from now on (0 busy, 1 down, 2
+     * starved, 3 blocked, 4 waiting; the metrics' time shares).
+     */
+    FMS_TRACE_STATUS = 15,
+    /**
+     * The shift ended.
+     */
+    FMS_TRACE_END = 16,
+} FmsTraceKind;
+
+/**
  * A validated line (machines, buffers, products, robots, demand, reward).
  * Made by `fms_line_from_yaml` or `fms_line_from_file`, freed by
  * `fms_line_free`. Immutable: one line may be used from many threads at
@@ -447,6 +537,59 @@ typedef struct FmsStep {
 } FmsStep;
 
 /**
+ * One event, as the trace callback receives it (valid during the call
+ * only). Growable, written by the library: read only the fields within
+ * `struct_size`. Indices are 0-based (machines and products in the line's
+ * order, buffer `b` in front of machine `b + 1`); a field the kind does
+ * not have is -1 (`epoch`: 0).
+ */
+typedef struct FmsTraceEvent {
+    /**
+     * `sizeof(FmsTraceEvent)` of the library.
+     */
+    size_t struct_size;
+    /**
+     * Seconds since the shift began.
+     */
+    double time_s;
+    /**
+     * An `FmsTraceKind`.
+     */
+    uint32_t kind;
+    int32_t machine;
+    int32_t robot;
+    int32_t product;
+    int32_t buffer;
+    /**
+     * Travel: the machine left; into_buffer: the machine unloaded.
+     */
+    int32_t from;
+    /**
+     * Travel: the machine headed for.
+     */
+    int32_t to;
+    /**
+     * Decision: the action index (`FmsLineInfo.n_actions` - 1 is wait).
+     */
+    int32_t action;
+    /**
+     * Status: the machine's new status.
+     */
+    int32_t status;
+    /**
+     * Decision: the epoch, counted from 0 over the episode.
+     */
+    uint64_t epoch;
+} FmsTraceEvent;
+
+/**
+ * The trace callback: `user_data` as given to `fms_sim_set_trace`, and
+ * the event. It must not call functions on the same sim.
+ */
+typedef void (*FmsTraceFn)(void *user_data,
+                           const struct FmsTraceEvent *event);
+
+/**
  * What `fms_train` does. Growable: fill it with
  * `fms_train_options_default(&o, sizeof o)` first, then change what you
  * need; fields added later are appended and default to what their zero
@@ -484,6 +627,15 @@ typedef struct FmsTrainOptions {
      * hidden layers from (transfer learning).
      */
     const char *init;
+    /**
+     * 1 (the default of `fms_train_options_default`): the progress
+     * callback is also called from inside every long step, before each
+     * shift of the demonstrator check and after each validation shift
+     * (`FmsTrainProgress.phase` says which), so that it can cancel there.
+     * 0 (what a program built against an older header gets): only after
+     * every episode.
+     */
+    uint8_t progress_within_steps;
 } FmsTrainOptions;
 
 /**
@@ -530,6 +682,22 @@ typedef struct FmsTrainProgress {
      * Wall-clock seconds of the run so far.
      */
     double wall_s;
+    /**
+     * An `FmsTrainPhase`: 0 after an episode; 1 or 2 from inside the
+     * demonstrator check or a validation (only with
+     * `FmsTrainOptions.progress_within_steps`), where the figures above
+     * are those of the last episode ended (0 before the first) and
+     * `validated` is 0.
+     */
+    uint32_t phase;
+    /**
+     * Within a long step: its shifts done so far; else 0.
+     */
+    uint64_t phase_done;
+    /**
+     * Within a long step: its shifts in all; else 0.
+     */
+    uint64_t phase_total;
 } FmsTrainProgress;
 
 /**
@@ -966,6 +1134,30 @@ enum FmsStatus fms_sim_act_epoch(struct FmsSim *sim,
  * Free a sim. NULL is fine. The caller must not use `sim` afterwards.
  */
 void fms_sim_free(struct FmsSim *sim);
+
+/**
+ * Call `callback(user_data, &event)` with every event of `sim` from now
+ * on, in order, during the call that produces it (`fms_sim_reset`,
+ * `fms_sim_act`, `fms_sim_act_epoch`, `fms_sim_advance`): orders,
+ * failures, repairs, decisions, travel, unload/load/processing starts and
+ * ends, parts into buffers, units produced, tasks ended, machine statuses
+ * and the end of the shift (`FmsTraceEvent`), the events `fmsched simulate
+ * --trace` writes. For a whole episode set it, then `fms_sim_reset`: the
+ * trace opens with every machine's status at time 0. NULL turns tracing
+ * off. Tracing never changes the episode; the library keeps no events
+ * beyond one call's. The callback runs on the thread of the call and must
+ * not call functions on this sim.
+ */
+enum FmsStatus fms_sim_set_trace(struct FmsSim *sim,
+                                 FmsTraceFn callback,
+                                 void *user_data);
+
+/**
+ * The name of a trace kind as the JSON trace spells it (`"order"`,
+ * `"decision"`, `"travel_start"`, ...); `"unknown"` for a number that is
+ * not a kind. Static; never free it. Thread-safe.
+ */
+const char *fms_trace_kind_name(uint32_t kind);
 
 /**
  * Default training options into `*out`, for a caller whose header says

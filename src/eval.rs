@@ -147,10 +147,62 @@ where
     P: Policy,
     F: Fn() -> Result<P> + Sync,
 {
+    run_inner(
+        line,
+        make,
+        episodes,
+        seed,
+        threads,
+        event_budget,
+        progress,
+        None,
+    )
+}
+
+/// [`run_episodes`] that the calling thread can stop: `poll` is called on
+/// the calling thread (never on a worker) each time more episodes have
+/// finished, with the count so far, while the workers go on; when it
+/// returns false no further episode starts, those running finish, and the
+/// run returns [`Error::Cancelled`]. So a host's callback (a training
+/// progress callback, Ctrl-C) stays responsive within a long batch.
+pub fn run_episodes_polled<P, F>(
+    line: &Arc<Line>,
+    make: F,
+    episodes: usize,
+    seed: u64,
+    threads: usize,
+    poll: &mut dyn FnMut(usize) -> bool,
+) -> Result<Vec<EpisodeMetrics>>
+where
+    P: Policy,
+    F: Fn() -> Result<P> + Sync,
+{
+    run_inner(line, make, episodes, seed, threads, 0, &|| {}, Some(poll)).map(|(m, _)| m)
+}
+
+#[allow(clippy::too_many_arguments)]
+fn run_inner<P, F>(
+    line: &Arc<Line>,
+    make: F,
+    episodes: usize,
+    seed: u64,
+    threads: usize,
+    event_budget: u64,
+    progress: &(dyn Fn() + Sync),
+    poll: Option<&mut dyn FnMut(usize) -> bool>,
+) -> Result<(Vec<EpisodeMetrics>, RunTimes)>
+where
+    P: Policy,
+    F: Fn() -> Result<P> + Sync,
+{
     let threads = threads.clamp(1, episodes.max(1));
     let next = AtomicUsize::new(0);
-    // Once one thread fails the others stop taking episodes.
+    // Once one thread fails (or the poll cancels) the others stop taking
+    // episodes.
     let failed = std::sync::atomic::AtomicBool::new(false);
+    let finished = AtomicUsize::new(0);
+    let cancelled = std::sync::atomic::AtomicBool::new(false);
+    let caller = std::thread::current();
     type Mine = (Vec<(usize, EpisodeMetrics)>, RunTimes);
     let results: Vec<std::thread::Result<Result<Mine>>> = std::thread::scope(|s| {
         let handles: Vec<_> = (0..threads)
@@ -179,6 +231,8 @@ where
                             times.episodes_s += (t1 - t0).as_secs_f64();
                             times.metrics_s += t1.elapsed().as_secs_f64();
                             progress();
+                            finished.fetch_add(1, Ordering::Release);
+                            caller.unpark();
                         }
                         Ok((mine, times))
                     };
@@ -186,12 +240,35 @@ where
                     if r.is_err() {
                         failed.store(true, Ordering::Relaxed);
                     }
+                    caller.unpark();
                     r
                 })
             })
             .collect();
+        if let Some(poll) = poll {
+            let mut seen = 0;
+            loop {
+                let all_ended = handles.iter().all(|h| h.is_finished());
+                let done = finished.load(Ordering::Acquire);
+                if done > seen {
+                    seen = done;
+                    if !cancelled.load(Ordering::Relaxed) && !poll(done) {
+                        cancelled.store(true, Ordering::Relaxed);
+                        failed.store(true, Ordering::Relaxed);
+                    }
+                }
+                if all_ended {
+                    break;
+                }
+                std::thread::park_timeout(std::time::Duration::from_millis(100));
+            }
+        }
         handles.into_iter().map(|h| h.join()).collect()
     });
+    // A panic is passed on below; otherwise a cancellation wins.
+    if cancelled.load(Ordering::Relaxed) && results.iter().all(|r| r.is_ok()) {
+        return Err(Error::Cancelled);
+    }
     let mut out: Vec<Option<EpisodeMetrics>> = vec![None; episodes];
     let mut times = RunTimes::default();
     let mut first_err = None;

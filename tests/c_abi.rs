@@ -418,6 +418,287 @@ fn downstream_first(line: &Line, obs: &[f32], mask: &[bool]) -> usize {
 /// workcenter-initiated rule does not pick unasked, so for those rules the
 /// CLI counts the episode's waits out of its decisions.)
 #[cfg(feature = "cli")]
+/// One trace event as `tests/c/trace_callback.c` prints it: time, kind,
+/// then machine, robot, product, buffer, from, to, action, status (-1 where
+/// the kind has none) and epoch.
+type Row = (u64, String, [i64; 8], u64);
+
+fn rust_row(e: &fmsched::sim::TraceEvent) -> Row {
+    use fmsched::sim::TraceKind as K;
+    let i = |x: usize| x as i64;
+    // machine, robot, product, buffer, from, to, action, status
+    let mut f = [-1i64; 8];
+    let mut epoch = 0;
+    match e.kind {
+        K::Order { product } => f[2] = i(product),
+        K::Failure { machine } | K::Repair { machine } => f[0] = i(machine),
+        K::Decision {
+            epoch: ep,
+            robot,
+            action,
+            machine,
+            load,
+        } => {
+            epoch = ep;
+            f[1] = i(robot);
+            f[6] = i(action);
+            f[0] = machine.map_or(-1, i);
+            f[2] = load.map_or(-1, i);
+        }
+        K::TravelStart { robot, from, to } => {
+            f[1] = i(robot);
+            f[4] = i(from);
+            f[5] = i(to);
+        }
+        K::Arrival { robot, machine } | K::TaskEnd { robot, machine } => {
+            f[1] = i(robot);
+            f[0] = i(machine);
+        }
+        K::UnloadStart {
+            machine,
+            robot,
+            product,
+        }
+        | K::UnloadEnd {
+            machine,
+            robot,
+            product,
+        }
+        | K::LoadStart {
+            machine,
+            robot,
+            product,
+        }
+        | K::LoadEnd {
+            machine,
+            robot,
+            product,
+        } => {
+            f[0] = i(machine);
+            f[1] = i(robot);
+            f[2] = i(product);
+        }
+        K::ProcessingStart { machine, product } | K::ProcessingEnd { machine, product } => {
+            f[0] = i(machine);
+            f[2] = i(product);
+        }
+        K::IntoBuffer {
+            buffer,
+            product,
+            from,
+        } => {
+            f[3] = i(buffer);
+            f[2] = i(product);
+            f[4] = i(from);
+        }
+        K::Produced { product, machine } => {
+            f[2] = i(product);
+            f[0] = i(machine);
+        }
+        K::Status { machine, status } => {
+            f[0] = i(machine);
+            f[7] = status as i64;
+        }
+        K::End => {}
+    }
+    (e.time_s.to_bits(), e.kind.name().to_string(), f, epoch)
+}
+
+/// The trace callback gets the Rust simulator's trace of the same episode,
+/// event for event, through `fms_sim_act` and `fms_sim_act_epoch`, on two
+/// lines and two seeds each; nothing before it is set or after it is
+/// cleared.
+#[test]
+fn the_trace_callback_gets_the_simulators_trace() {
+    use fmsched::Sim;
+    use std::sync::Arc;
+    let exe = build("tests/c/trace_callback.c", "trace_callback");
+    let lines = [
+        case_study(),
+        root().join("examples/lines/ten-machines-six-robots.yaml"),
+    ];
+    for path in &lines {
+        let line = Arc::new(fmsched::config::load_line(path).unwrap());
+        for seed in [3u64, 8] {
+            let out = run_ok(Command::new(&exe).arg(path).arg(seed.to_string()));
+            let c: Vec<Row> = out
+                .lines()
+                .filter_map(|l| l.strip_prefix("event "))
+                .map(|l| {
+                    let w: Vec<&str> = l.split(' ').collect();
+                    assert_eq!(w.len(), 11, "{l}");
+                    let t: f64 = w[0].parse().unwrap();
+                    let mut f = [0i64; 8];
+                    for (k, x) in f.iter_mut().enumerate() {
+                        *x = w[2 + k].parse().unwrap();
+                    }
+                    (t.to_bits(), w[1].to_string(), f, w[10].parse().unwrap())
+                })
+                .collect();
+            let summary = field(&out, "events");
+            assert_eq!(summary[0] as usize, c.len(), "{out}");
+            // silent: nothing while no callback was set; small: every
+            // event's struct_size covered the header's struct.
+            assert_eq!(
+                (field(&out, "silent")[0], field(&out, "small")[0]),
+                (0.0, 0.0)
+            );
+            // The same episode in Rust.
+            let mut sim = Sim::new(line.clone(), seed);
+            sim.record_trace(true);
+            sim.reset(seed);
+            let wait = line.n_actions() - 1;
+            let mut mask = vec![false; line.n_actions()];
+            let mut epoch = 0u64;
+            loop {
+                let pending = sim.pending().to_vec();
+                if epoch % 2 == 0 {
+                    for &r in &pending {
+                        sim.action_mask(r as usize, &mut mask);
+                        let a = mask.iter().position(|&m| m).unwrap();
+                        sim.act(r as usize, a).unwrap();
+                    }
+                } else if let Some((&r0, rest)) = pending.split_first() {
+                    sim.action_mask(r0 as usize, &mut mask);
+                    let a = mask.iter().position(|&m| m).unwrap();
+                    sim.act(r0 as usize, a).unwrap();
+                    for &r in rest {
+                        sim.act(r as usize, wait).unwrap();
+                    }
+                }
+                let step = sim.advance();
+                epoch += 1;
+                if step.done {
+                    break;
+                }
+            }
+            assert_eq!(field(&out, "epochs")[0] as u64, epoch);
+            let rust: Vec<Row> = sim.trace().iter().map(rust_row).collect();
+            assert!(rust.len() > 100, "{}", rust.len());
+            assert_eq!(c.len(), rust.len(), "{}, seed {seed}", path.display());
+            for (k, (a, b)) in c.iter().zip(&rust).enumerate() {
+                assert_eq!(a, b, "event {k} of {}, seed {seed}", path.display());
+            }
+            let kinds: std::collections::HashSet<&str> = c.iter().map(|r| r.1.as_str()).collect();
+            for k in [
+                "order",
+                "decision",
+                "travel_start",
+                "load_end",
+                "produced",
+                "status",
+                "end",
+            ] {
+                assert!(kinds.contains(k), "no {k} event");
+            }
+        }
+    }
+}
+
+/// The C++ wrapper's `Sim::set_trace` gets the same events (counted per
+/// kind), an exception from the callback is rethrown from the call, and
+/// `Sim::set_event_budget` makes `advance` throw `FMS_EVENT_BUDGET`.
+#[test]
+fn cpp_sim_traces_and_bounds_events() {
+    let src = work_dir().join("trace.cpp");
+    std::fs::write(
+        &src,
+        r#"#include "fmsched.hpp"
+#include <cstdio>
+#include <map>
+#include <stdexcept>
+#include <string>
+int main(int argc, char **argv) {
+    if (argc < 3) return 2;
+    auto line = fmsched::Line::from_file(argv[1]);
+    std::uint64_t seed = std::stoull(argv[2]);
+    fmsched::Sim sim(line, seed);
+    std::map<std::string, long> kinds;
+    long total = 0;
+    sim.set_trace([&](const FmsTraceEvent &e) {
+        ++kinds[fms_trace_kind_name(e.kind)];
+        ++total;
+    });
+    sim.reset(seed);
+    fmsched::Sim moved = std::move(sim);  // the callback survives a move
+    while (!moved.done()) {
+        for (std::uint32_t r : moved.pending()) {
+            auto mask = moved.action_mask(r);
+            std::uint32_t a = 0;
+            while (!mask[a]) ++a;
+            moved.act(r, a);
+        }
+        moved.advance();
+    }
+    for (const auto &k : kinds) std::printf("kind %s %ld\n", k.first.c_str(), k.second);
+    std::printf("total %ld\n", total);
+    bool rethrown = false;
+    moved.set_trace([](const FmsTraceEvent &) { throw std::runtime_error("from the trace"); });
+    try {
+        moved.reset(seed);
+    } catch (const std::runtime_error &e) {
+        rethrown = std::string(e.what()) == "from the trace";
+    }
+    moved.set_trace({});
+    moved.reset(seed);
+    moved.set_event_budget(100);
+    int budget = 0;
+    try {
+        while (!moved.done()) moved.advance();
+    } catch (const fmsched::Error &e) {
+        budget = e.status() == FMS_EVENT_BUDGET;
+    }
+    std::printf("rethrown %d\nbudget %d\n", rethrown, budget);
+    return 0;
+}
+"#,
+    )
+    .unwrap();
+    let exe = work_dir().join("trace_cpp");
+    let lib = lib_dir();
+    run_ok(
+        Command::new(cxx())
+            .args(CXX_FLAGS)
+            .arg(format!("-I{}", root().join("include").display()))
+            .arg(format!("-I{}", root().join("bindings/cpp").display()))
+            .arg(&src)
+            .arg(format!("-L{}", lib.display()))
+            .arg("-lfmsched")
+            .arg(format!("-Wl,-rpath,{}", lib.display()))
+            .arg("-o")
+            .arg(&exe),
+    );
+    let out = run_ok(Command::new(&exe).arg(case_study()).arg("4"));
+    // The Rust simulator's trace of the same episode, counted per kind.
+    let line = std::sync::Arc::new(fmsched::config::load_line(case_study()).unwrap());
+    let mut sim = fmsched::Sim::new(line.clone(), 4);
+    sim.record_trace(true);
+    sim.reset(4);
+    let mut mask = vec![false; line.n_actions()];
+    while !sim.done() {
+        for r in sim.pending().to_vec() {
+            sim.action_mask(r as usize, &mut mask);
+            let a = mask.iter().position(|&m| m).unwrap();
+            sim.act(r as usize, a).unwrap();
+        }
+        sim.advance();
+    }
+    let mut kinds = std::collections::BTreeMap::<&str, usize>::new();
+    for e in sim.trace() {
+        *kinds.entry(e.kind.name()).or_default() += 1;
+    }
+    for (k, n) in &kinds {
+        let got = out
+            .lines()
+            .find_map(|l| l.strip_prefix(&format!("kind {k} ")))
+            .unwrap_or_else(|| panic!("no {k} events:\n{out}"));
+        assert_eq!(got.parse::<usize>().unwrap(), *n, "{k}");
+    }
+    assert_eq!(field(&out, "total")[0] as usize, sim.trace().len());
+    assert_eq!(field(&out, "rethrown")[0], 1.0, "{out}");
+    assert_eq!(field(&out, "budget")[0], 1.0, "{out}");
+}
+
 #[test]
 fn every_rule_through_the_abi_gives_the_cli_episode() {
     use fmsched::RuleKind;
@@ -752,6 +1033,8 @@ fn c_programs_are_clean_under_valgrind() {
     valgrind(&simulate, &[line.as_os_str(), "2".as_ref()]);
     let checks = build("tests/c/abi_checks.c", "abi_checks_vg");
     valgrind(&checks, &[line.as_os_str(), policy.as_os_str()]);
+    let trace = build("tests/c/trace_callback.c", "trace_callback_vg");
+    valgrind(&trace, &[line.as_os_str(), "3".as_ref()]);
     let cpp = build("examples/cpp/gateway.cpp", "gateway_cpp_vg");
     valgrind(&cpp, &[line.as_os_str(), policy.as_os_str(), "2".as_ref()]);
 }
@@ -881,13 +1164,24 @@ fn decide_state_through_the_abi_allocates_nothing_after_the_first_call() {
     }
 }
 
+/// Records every call; cancels at the first episode's end.
 unsafe extern "C" fn cancel_after_first(
     user_data: *mut std::ffi::c_void,
     progress: *const fmsched::ffi::FmsTrainProgress,
 ) -> i32 {
     let seen = &mut *user_data.cast::<Vec<fmsched::ffi::FmsTrainProgress>>();
     seen.push(*progress);
-    1
+    ((*progress).phase == fmsched::ffi::FmsTrainPhase::FMS_PHASE_EPISODE as u32) as i32
+}
+
+/// Records every call; cancels at the third shift of the demonstrator check.
+unsafe extern "C" fn cancel_in_the_check(
+    user_data: *mut std::ffi::c_void,
+    progress: *const fmsched::ffi::FmsTrainProgress,
+) -> i32 {
+    let seen = &mut *user_data.cast::<Vec<fmsched::ffi::FmsTrainProgress>>();
+    seen.push(*progress);
+    ((*progress).phase_done == 2) as i32
 }
 
 #[test]
@@ -936,8 +1230,22 @@ fn fms_train_reports_progress_and_cancels_with_valid_files() {
             assert!(seen.is_empty());
         } else {
             assert_eq!(st, FmsStatus::FMS_CANCELLED, "{msg}");
-            assert_eq!(seen.len(), 1, "the callback runs once, then cancels");
-            let p = seen[0];
+            // From inside the long steps first: before every shift of the
+            // demonstrator check (the default demonstrator is the planner),
+            // then after the validation's one shift; then the episode's end,
+            // which cancels.
+            let check = fmsched::policy::rollout::TEACHER_SHIFTS;
+            assert_eq!(seen.len() as u64, check + 2, "{seen:?}");
+            for (k, p) in seen[..check as usize].iter().enumerate() {
+                assert_eq!(p.phase, FmsTrainPhase::FMS_PHASE_DEMONSTRATOR as u32);
+                assert_eq!((p.phase_done, p.phase_total), (k as u64, check));
+                assert_eq!((p.episode, p.episodes, p.validated), (0, 3, 0));
+            }
+            let v = seen[check as usize];
+            assert_eq!(v.phase, FmsTrainPhase::FMS_PHASE_VALIDATION as u32);
+            assert_eq!((v.phase_done, v.phase_total, v.episode), (1, 1, 1));
+            let p = *seen.last().unwrap();
+            assert_eq!((p.phase, p.phase_done, p.phase_total), (0, 0, 0));
             assert_eq!(p.struct_size, std::mem::size_of::<FmsTrainProgress>());
             assert_eq!((p.episode, p.episodes), (1, 3));
             assert!(p.reward.is_finite() && (0.0..=1.0).contains(&p.satisfaction));
@@ -958,6 +1266,37 @@ fn fms_train_reports_progress_and_cancels_with_valid_files() {
             );
             assert_eq!(fms_policy_check_line(policy, line), FmsStatus::FMS_OK);
             fms_policy_free(policy);
+            // Cancelled inside the check, before any episode: at once, and
+            // nothing is written.
+            let early = work_dir().join("train-cancel-early");
+            let early_c = std::ffi::CString::new(early.to_str().unwrap()).unwrap();
+            let mut seen: Vec<FmsTrainProgress> = Vec::new();
+            let st = fms_train(
+                line,
+                &opts,
+                Some(cancel_in_the_check),
+                (&mut seen as *mut Vec<FmsTrainProgress>).cast(),
+                early_c.as_ptr(),
+            );
+            assert_eq!(st, FmsStatus::FMS_CANCELLED);
+            assert_eq!(seen.len(), 3, "{seen:?}");
+            assert!(!early.join("policy.safetensors").exists());
+            // A program built against the ABI 1 header (no
+            // progress_within_steps) is called after episodes only.
+            let mut old = opts;
+            old.struct_size = std::mem::offset_of!(FmsTrainOptions, progress_within_steps);
+            old.progress_within_steps = 0;
+            let mut seen: Vec<FmsTrainProgress> = Vec::new();
+            let st = fms_train(
+                line,
+                &old,
+                Some(cancel_after_first),
+                (&mut seen as *mut Vec<FmsTrainProgress>).cast(),
+                out_c.as_ptr(),
+            );
+            assert_eq!(st, FmsStatus::FMS_CANCELLED);
+            assert_eq!(seen.len(), 1, "{seen:?}");
+            assert_eq!(seen[0].phase, 0);
         }
         fms_line_free(line);
     }

@@ -209,6 +209,39 @@ fn cancelling_saves_the_files_first() {
     assert!(out.join("checkpoint.safetensors").exists());
 }
 
+/// The callback is called from inside a validation, so a cancel there is
+/// seen within a shift or two even with the largest validation budget:
+/// the run stops, the episode done is saved, its validation is not.
+#[test]
+fn a_cancel_inside_a_huge_validation_stops_the_run_there() {
+    use fmsched::learn::TrainPhase;
+    let line = tiny(1, 2, "");
+    let out = dir("cancel-validation");
+    let mut o = opts(Algo::Ddpg, 10, 3);
+    o.hyper.select_every = 1;
+    o.hyper.select_episodes = 200;
+    let mut phases = Vec::new();
+    let r = train(&line, &o, &out, &mut |rep| {
+        phases.push(rep.phase);
+        !matches!(rep.phase, TrainPhase::Validation { .. })
+    });
+    assert!(matches!(r, Err(Error::Cancelled)), "{r:?}");
+    // No episode-end call: the first call came from inside the validation
+    // after episode 1, which it cancelled before its 200 shifts ended.
+    assert_eq!(phases.len(), 1, "{phases:?}");
+    match phases[0] {
+        TrainPhase::Validation { done, of } => assert!(done >= 1 && done < of, "{done} of {of}"),
+        p => panic!("{p:?}"),
+    }
+    let p = NeuralPolicy::load(&out.join("policy.safetensors")).unwrap();
+    assert_eq!(
+        p.meta().extra.get("trained_episodes").map(String::as_str),
+        Some("1")
+    );
+    let curve = std::fs::read_to_string(out.join("curve.csv")).unwrap();
+    assert_eq!(curve.lines().count(), 2, "{curve}");
+}
+
 #[test]
 fn bad_training_keys_are_refused_by_name() {
     for (yaml, key) in [

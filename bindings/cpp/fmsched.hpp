@@ -119,7 +119,40 @@ class Sim {
         detail::check(fms_line_info(line.raw(), &info_));
     }
     /// Start a new episode with `seed`.
-    void reset(std::uint64_t seed) { detail::check(fms_sim_reset(raw(), seed)); }
+    void reset(std::uint64_t seed) { after(fms_sim_reset(raw(), seed)); }
+    /// What set_trace takes: called with every event, in order.
+    using TraceCallback = std::function<void(const FmsTraceEvent &event)>;
+    /// Call `f` with every event from now on (fms_sim_set_trace), during the
+    /// call that produces it; reset() afterwards to trace a whole episode.
+    /// An empty function turns tracing off. An exception thrown by `f` stops
+    /// the delivery of that call's remaining events and is rethrown from the
+    /// call (reset, act, act_epoch or advance). `f` must not use this Sim.
+    void set_trace(TraceCallback f) {
+        if (!f) {
+            detail::check(fms_sim_set_trace(raw(), nullptr, nullptr));
+            trace_.reset();
+            return;
+        }
+        auto ctx = std::make_unique<TraceCtx>();
+        ctx->f = std::move(f);
+        auto trampoline = [](void *user, const FmsTraceEvent *e) {
+            auto *c = static_cast<TraceCtx *>(user);
+            if (c->error) return;
+            try {
+                c->f(*e);
+            } catch (...) {
+                c->error = std::current_exception();
+            }
+        };
+        detail::check(fms_sim_set_trace(raw(), +trampoline, ctx.get()));
+        trace_ = std::move(ctx);
+    }
+    /// Let every episode handle at most `max_events` events (0: the
+    /// default); advance() then throws Error with FMS_EVENT_BUDGET
+    /// (fms_sim_set_event_budget).
+    void set_event_budget(std::uint64_t max_events) {
+        detail::check(fms_sim_set_event_budget(raw(), max_events));
+    }
     /// The robots to decide at this epoch, in robot order.
     std::vector<std::uint32_t> pending() const {
         std::vector<std::uint32_t> out(info_.n_robots);
@@ -154,13 +187,13 @@ class Sim {
     }
     /// Apply `action` for the pending `robot` (throws on an infeasible one).
     void act(std::uint32_t robot, std::uint32_t action) {
-        detail::check(fms_sim_act(raw(), robot, action));
+        after(fms_sim_act(raw(), robot, action));
     }
     /// Apply a joint assignment (one action per robot, e.g. from
     /// Policy::decide_epoch on plant_state()) in an order in which each task
     /// is feasible; all or nothing (fms_sim_act_epoch).
     void act_epoch(const std::vector<std::uint32_t> &actions) {
-        detail::check(fms_sim_act_epoch(raw(), actions.data(), actions.size()));
+        after(fms_sim_act_epoch(raw(), actions.data(), actions.size()));
     }
     /// The same from assignments.
     void act_epoch(const std::vector<FmsAssignment> &joint) {
@@ -172,7 +205,7 @@ class Sim {
     /// Run to the next epoch or the end of the shift.
     FmsStep advance() {
         FmsStep s{};
-        detail::check(fms_sim_advance(raw(), &s));
+        after(fms_sim_advance(raw(), &s));
         return s;
     }
     /// The sim's plant state; its pointers are valid until the sim changes.
@@ -198,8 +231,24 @@ class Sim {
     FmsSim *raw() noexcept { return p_.get(); }
 
   private:
+    struct TraceCtx {
+        TraceCallback f;
+        std::exception_ptr error;
+    };
+    /// After a call that may trace: rethrow the callback's exception, else
+    /// check the status.
+    void after(FmsStatus status) {
+        if (trace_ && trace_->error) {
+            std::exception_ptr e = trace_->error;
+            trace_->error = nullptr;
+            std::rethrow_exception(e);
+        }
+        detail::check(status);
+    }
     std::unique_ptr<FmsSim, detail::SimDeleter> p_;
     FmsLineInfo info_{};
+    /// Where the trace callback lives (stable across moves of the Sim).
+    std::unique_ptr<TraceCtx> trace_;
 };
 
 /// A trained policy, a dispatching rule or the rollout planner. Move-only;

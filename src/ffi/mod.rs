@@ -31,12 +31,14 @@ mod line;
 mod plant;
 mod policy;
 mod sim;
+mod trace;
 mod train;
 
 pub use line::*;
 pub use plant::*;
 pub use policy::*;
 pub use sim::*;
+pub use trace::*;
 pub use train::*;
 
 use crate::error::Error;
@@ -365,7 +367,7 @@ pub(crate) unsafe fn read_growable<T: Growable>(ptr: *const T, name: &str) -> Ff
             return Err(FfiError::new(
                 FmsStatus::FMS_UNSUPPORTED,
                 format!(
-                    "{name}: struct_size {size} is from a newer header and sets a field this                      library (ABI {FMS_ABI_VERSION}, {own} bytes) does not know (byte {})",
+                    "{name}: struct_size {size} is from a newer header and sets a field this library (ABI {FMS_ABI_VERSION}, {own} bytes) does not know (byte {})",
                     own + i
                 ),
             ));

@@ -21,6 +21,8 @@ pub struct FmsSim {
     extras: std::cell::RefCell<(Vec<f64>, Vec<f64>)>,
     /// The copy `fms_sim_act_epoch` applies a joint assignment on first.
     scratch: Option<Box<Sim>>,
+    /// The trace callback (`fms_sim_set_trace`).
+    pub(crate) trace_sink: Option<super::trace::TraceSink>,
 }
 
 impl FmsSim {
@@ -30,6 +32,7 @@ impl FmsSim {
             sim,
             extras: std::cell::RefCell::new((vec![0.0; m], vec![0.0; l])),
             scratch: None,
+            trace_sink: None,
         }
     }
 }
@@ -109,7 +112,9 @@ pub unsafe extern "C" fn fms_sim_new(
 pub unsafe extern "C" fn fms_sim_reset(sim: *mut FmsSim, seed: u64) -> FmsStatus {
     ffi_boundary!("fms_sim_reset", {
         // SAFETY: the caller passes NULL or a live sim used by no one else.
-        unsafe { req_mut(sim, "sim") }?.sim.reset(seed);
+        let s = unsafe { req_mut(sim, "sim") }?;
+        s.sim.reset(seed);
+        s.deliver_trace();
         Ok(())
     })
 }
@@ -270,6 +275,7 @@ pub unsafe extern "C" fn fms_sim_act(sim: *mut FmsSim, robot: u32, action: u32) 
         // SAFETY: the caller passes NULL or a live sim used by no one else.
         let s = unsafe { req_mut(sim, "sim") }?;
         s.sim.act(robot as usize, action as usize)?;
+        s.deliver_trace();
         Ok(())
     })
 }
@@ -292,6 +298,7 @@ pub unsafe extern "C" fn fms_sim_advance(sim: *mut FmsSim, out: *mut FmsStep) ->
         let out = out_ptr(out, "out")?;
         s.sim.check_events()?;
         let step = s.sim.advance();
+        s.deliver_trace();
         s.sim.check_events()?;
         // SAFETY: checked by `out_ptr`.
         unsafe {
@@ -462,6 +469,10 @@ pub unsafe extern "C" fn fms_sim_act_epoch(
                 ));
             }
         }
+        // The acts in the order they succeed on the copy: replayed on the
+        // sim itself when it records a trace (a copy does not record).
+        let mut order: Vec<(usize, usize)> = Vec::new();
+        let tracing = s.sim.records_trace();
         let work: &mut Sim = match &mut s.scratch {
             Some(w) => {
                 w.copy_from(&s.sim);
@@ -482,6 +493,9 @@ pub unsafe extern "C" fn fms_sim_act_epoch(
                 if a as usize != wait && work.awaits(r) && work.act(r, a as usize).is_ok() {
                     left -= 1;
                     progress = true;
+                    if tracing {
+                        order.push((r, a as usize));
+                    }
                 }
             }
             if !progress {
@@ -505,9 +519,18 @@ pub unsafe extern "C" fn fms_sim_act_epoch(
         for r in 0..actions.len() {
             if work.awaits(r) {
                 work.act(r, wait)?;
+                if tracing {
+                    order.push((r, wait));
+                }
             }
         }
-        if let Some(w) = s.scratch.as_mut() {
+        if tracing {
+            // The same acts on the same state: each succeeds again.
+            for (r, a) in order {
+                s.sim.act(r, a)?;
+            }
+            s.deliver_trace();
+        } else if let Some(w) = s.scratch.as_mut() {
             std::mem::swap(&mut s.sim, &mut **w);
         }
         Ok(())

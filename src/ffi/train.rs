@@ -28,12 +28,37 @@ pub struct FmsTrainOptions {
     /// NULL, or a directory holding a `policy.safetensors` to start the
     /// hidden layers from (transfer learning).
     pub init: *const c_char,
+    /// 1 (the default of `fms_train_options_default`): the progress
+    /// callback is also called from inside every long step, before each
+    /// shift of the demonstrator check and after each validation shift
+    /// (`FmsTrainProgress.phase` says which), so that it can cancel there.
+    /// 0 (what a program built against an older header gets): only after
+    /// every episode.
+    pub progress_within_steps: u8,
 }
 
 // SAFETY: repr(C), begins with `struct_size: usize`; integers and NULL
 // pointers are valid as zero bytes.
 unsafe impl super::Growable for FmsTrainOptions {
-    const V1_SIZE: usize = std::mem::size_of::<FmsTrainOptions>();
+    /// ABI 1's struct ended with `init`.
+    const V1_SIZE: usize =
+        std::mem::offset_of!(FmsTrainOptions, init) + std::mem::size_of::<*const c_char>();
+}
+
+/// `FmsTrainProgress.phase`: what a progress call reports.
+#[repr(C)]
+#[allow(non_camel_case_types)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FmsTrainPhase {
+    /// An episode has ended (and its validation, if one was due); the
+    /// figures are the episode's.
+    FMS_PHASE_EPISODE = 0,
+    /// Before the first episode, checking the `rollout` demonstrator:
+    /// `phase_done` of `phase_total` shifts simulated.
+    FMS_PHASE_DEMONSTRATOR = 1,
+    /// Validating the greedy policy after episode `episode`: `phase_done`
+    /// of `phase_total` validation shifts finished.
+    FMS_PHASE_VALIDATION = 2,
 }
 
 /// What the progress callback is told after a training episode. Growable,
@@ -62,12 +87,27 @@ pub struct FmsTrainProgress {
     pub updates: u64,
     /// Wall-clock seconds of the run so far.
     pub wall_s: f64,
+    /// An `FmsTrainPhase`: 0 after an episode; 1 or 2 from inside the
+    /// demonstrator check or a validation (only with
+    /// `FmsTrainOptions.progress_within_steps`), where the figures above
+    /// are those of the last episode ended (0 before the first) and
+    /// `validated` is 0.
+    pub phase: u32,
+    /// Within a long step: its shifts done so far; else 0.
+    pub phase_done: u64,
+    /// Within a long step: its shifts in all; else 0.
+    pub phase_total: u64,
 }
 
 /// Called after every training episode (on the thread that called
 /// `fms_train`) with `user_data` and what the episode gave (`progress`,
-/// valid during the call only). Return 0 to go on, non-zero to cancel: the
-/// files are saved, then `fms_train` returns `FMS_CANCELLED`.
+/// valid during the call only), and, with
+/// `FmsTrainOptions.progress_within_steps` (the default), from inside every
+/// long step too (`progress->phase`: before each shift of the demonstrator
+/// check, after each validation shift), so that no more than about one
+/// shift passes between two calls. Return 0 to go on, non-zero to cancel:
+/// the files of the episodes done are saved (none when no episode has
+/// ended), then `fms_train` returns `FMS_CANCELLED`.
 pub type FmsProgressFn =
     Option<unsafe extern "C" fn(user_data: *mut c_void, progress: *const FmsTrainProgress) -> i32>;
 
@@ -91,6 +131,7 @@ pub unsafe extern "C" fn fms_train_options_default(
             obs_layout: 2,
             resume: 0,
             init: std::ptr::null(),
+            progress_within_steps: 1,
         };
         let n = size.min(std::mem::size_of::<FmsTrainOptions>());
         // SAFETY: `out` has `size >= n` writable bytes (init_growable zeroed
@@ -189,7 +230,26 @@ unsafe fn run(
         resume: options.resume == 1,
         hyper: HyperParams::from_line(&line.line)?,
     };
+    let within = options.progress_within_steps;
+    if within > 1 {
+        return Err(FfiError::arg(
+            "options.progress_within_steps",
+            "must be 0 or 1",
+        ));
+    }
     let mut report = |r: &learn::EpisodeReport| -> bool {
+        let (phase, phase_done, phase_total) = match r.phase {
+            learn::TrainPhase::Episode => (FmsTrainPhase::FMS_PHASE_EPISODE, 0, 0),
+            learn::TrainPhase::Demonstrator { done, of } => {
+                (FmsTrainPhase::FMS_PHASE_DEMONSTRATOR, done, of)
+            }
+            learn::TrainPhase::Validation { done, of } => {
+                (FmsTrainPhase::FMS_PHASE_VALIDATION, done, of)
+            }
+        };
+        if phase != FmsTrainPhase::FMS_PHASE_EPISODE && within == 0 {
+            return true;
+        }
         let p = FmsTrainProgress {
             struct_size: std::mem::size_of::<FmsTrainProgress>(),
             episode: r.episode as u64,
@@ -200,6 +260,9 @@ unsafe fn run(
             validation: r.validation.unwrap_or(0.0),
             updates: r.updates,
             wall_s: r.wall_s,
+            phase: phase as u32,
+            phase_done: phase_done as u64,
+            phase_total: phase_total as u64,
         };
         match progress {
             // SAFETY: the caller's callback, with its own `user_data` and a

@@ -463,10 +463,30 @@ impl HyperParams {
         &self,
         line: &std::sync::Arc<crate::line::Line>,
     ) -> Option<Box<dyn crate::policy::Policy + Send>> {
+        self.demonstrator_polled(line, &mut || true)
+            .expect("never cancelled")
+    }
+
+    /// [`demonstrator`](HyperParams::demonstrator), asking `poll` before
+    /// every shift the check of `rollout` simulates
+    /// ([`Rollout::teacher_for_polled`](crate::policy::rollout::Rollout::teacher_for_polled));
+    /// `Err(Error::Cancelled)` when it says stop.
+    pub fn demonstrator_polled(
+        &self,
+        line: &std::sync::Arc<crate::line::Line>,
+        poll: &mut dyn FnMut() -> bool,
+    ) -> crate::error::Result<Option<Box<dyn crate::policy::Policy + Send>>> {
         use crate::policy::rollout::Rollout;
         if self.demo == "rollout" {
-            return Some(Rollout::teacher_for(line));
+            return Rollout::teacher_for_polled(line, poll)
+                .map(Some)
+                .ok_or(crate::error::Error::Cancelled);
         }
+        Ok(self.demonstrator_fixed())
+    }
+
+    fn demonstrator_fixed(&self) -> Option<Box<dyn crate::policy::Policy + Send>> {
+        use crate::policy::rollout::Rollout;
         if let Some(base) = self
             .demo
             .strip_prefix("rollout:")

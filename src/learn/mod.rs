@@ -109,6 +109,26 @@ pub struct EpisodeReport {
     /// Mean satisfaction of the greedy policy on the validation seeds, when
     /// it was validated after this episode (`HyperParams::select_every`).
     pub validation: Option<f64>,
+    /// Where the run is: an episode has just ended (the figures above are
+    /// its own), or the call comes from inside a long step, so that the
+    /// callback can cancel there (the figures are then those of the last
+    /// episode ended, zero before the first).
+    pub phase: TrainPhase,
+}
+
+/// What a progress call reports ([`EpisodeReport::phase`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum TrainPhase {
+    /// An episode has ended (and its validation, if one was due).
+    #[default]
+    Episode,
+    /// Before the first episode, checking the `rollout` demonstrator
+    /// against its base rule: `done` of `of` shifts simulated (called
+    /// before each).
+    Demonstrator { done: usize, of: usize },
+    /// Validating the greedy policy after the episode: `done` of `of`
+    /// validation shifts finished.
+    Validation { done: usize, of: usize },
 }
 
 /// The result of a finished run.
@@ -130,8 +150,13 @@ pub struct TrainSummary {
 
 /// Train, writing `out_dir/{policy.safetensors, checkpoint.safetensors,
 /// curve.csv, curve.png}` atomically. `progress` is called after every
-/// episode; returning false cancels: the files are saved first, then
-/// `Err(Error::Cancelled)` is returned.
+/// episode ([`TrainPhase::Episode`]), and from inside every long step: before
+/// each shift of the demonstrator check and after each validation shift
+/// ([`TrainPhase::Demonstrator`], [`TrainPhase::Validation`]), so that no
+/// more than about one shift passes between two calls. Returning false
+/// cancels: the files of the episodes done are saved first (nothing is
+/// written when no episode has ended), then `Err(Error::Cancelled)` is
+/// returned; a validation cut short is not recorded.
 pub fn train(
     line: &Arc<Line>,
     opts: &TrainOptions,
@@ -157,7 +182,32 @@ pub fn train(
     // Temporary files a killed run left behind (a resumed run is the usual
     // case, but any run writing here may clean them).
     checkpoint::remove_stale_temps(out_dir, &OUTPUT_FILES);
-    let mut t = trainer::Trainer::new(line, opts.algo, opts.obs, &opts.hyper, opts.seed)?;
+    // What a call from the demonstrator check reports beside its phase.
+    let before_first = EpisodeReport {
+        episode: 0,
+        episodes: opts.episodes,
+        reward: 0.0,
+        satisfaction: 0.0,
+        produced: Vec::new(),
+        updates: 0,
+        updates_per_s: 0.0,
+        wall_s: 0.0,
+        validation: None,
+        phase: TrainPhase::Episode,
+    };
+    let mut t = trainer::Trainer::new_polled(
+        line,
+        opts.algo,
+        opts.obs,
+        &opts.hyper,
+        opts.seed,
+        &mut |phase| {
+            progress(&EpisodeReport {
+                phase,
+                ..before_first.clone()
+            })
+        },
+    )?;
     // No demonstration episode is played ahead past the run's end.
     t.planned = opts.episodes;
     let ckpt = out_dir.join("checkpoint.safetensors");
@@ -187,9 +237,9 @@ pub fn train(
     while t.episode < opts.episodes {
         let u0 = t.updates;
         let w0 = t.wall_s();
-        let row = t.run_episode()?;
+        let mut row = t.play_episode()?;
         let dt = (row.wall_s - w0).max(1e-9);
-        let report = EpisodeReport {
+        let mut report = EpisodeReport {
             episode: row.episode,
             episodes: opts.episodes,
             reward: row.reward,
@@ -198,8 +248,30 @@ pub fn train(
             updates: row.updates,
             updates_per_s: (row.updates - u0) as f64 / dt,
             wall_s: row.wall_s,
-            validation: row.validation,
+            validation: None,
+            phase: TrainPhase::Episode,
         };
+        if t.validation_due() {
+            let during = report.clone();
+            match t.validate(&mut |phase| {
+                progress(&EpisodeReport {
+                    phase,
+                    ..during.clone()
+                })
+            }) {
+                Ok(v) => {
+                    row.validation = Some(v);
+                    report.validation = Some(v);
+                }
+                Err(Error::Cancelled) => {
+                    // The episode counts; its validation does not.
+                    t.curve.push(row);
+                    t.save(out_dir)?;
+                    return Err(Error::Cancelled);
+                }
+                Err(e) => return Err(e),
+            }
+        }
         t.curve.push(row);
         if t.episode % opts.hyper.checkpoint_every == 0 || t.episode == opts.episodes {
             t.save(out_dir)?;

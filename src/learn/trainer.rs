@@ -463,7 +463,32 @@ impl Trainer {
         h: &HyperParams,
         seed: u64,
     ) -> Result<Trainer> {
+        Trainer::new_polled(line, algo, obs, h, seed, &mut |_| true)
+    }
+
+    /// [`new`](Trainer::new), asking `poll` before every shift of the
+    /// demonstrator check (`TrainPhase::Demonstrator`); `Err(Cancelled)`
+    /// when it says stop.
+    pub(crate) fn new_polled(
+        line: &Arc<Line>,
+        algo: Algo,
+        obs: ObsLayout,
+        h: &HyperParams,
+        seed: u64,
+        poll: &mut dyn FnMut(super::TrainPhase) -> bool,
+    ) -> Result<Trainer> {
         h.validate("hyper-parameters")?;
+        let of = if h.demo == "rollout" {
+            crate::policy::rollout::TEACHER_SHIFTS as usize
+        } else {
+            0
+        };
+        let mut done = 0;
+        let demo_rule = h.demonstrator_polled(line, &mut || {
+            let go = poll(super::TrainPhase::Demonstrator { done, of });
+            done += 1;
+            go
+        })?;
         let dims = dims(line, obs);
         let mut rng_init = stream(seed, STREAM_INIT);
         let own = obs.robot_features(line);
@@ -480,7 +505,7 @@ impl Trainer {
             learner,
             replay: Replay::new(lay, h.replay, h.n_step, h.gamma),
             demos: Replay::new(lay, h.replay, h.n_step, h.gamma),
-            demo_rule: h.demonstrator(line),
+            demo_rule,
             best: None,
             rng_explore: stream(seed, STREAM_EXPLORE),
             rng_sample: stream(seed, STREAM_SAMPLE),
@@ -502,8 +527,23 @@ impl Trainer {
         self.wall_before + self.started.elapsed().as_secs_f64()
     }
 
-    /// One training episode; returns its row of the curve.
+    /// One training episode and the validation due after it; returns its
+    /// row of the curve.
     pub(crate) fn run_episode(&mut self) -> Result<Row> {
+        let mut row = self.play_episode()?;
+        if self.validation_due() {
+            row.validation = Some(self.validate(&mut |_| true)?);
+        }
+        Ok(row)
+    }
+
+    /// Whether the greedy policy is validated after the episodes done.
+    pub(crate) fn validation_due(&self) -> bool {
+        self.h.select_every > 0 && self.episode.is_multiple_of(self.h.select_every)
+    }
+
+    /// One training episode, without the validation after it.
+    pub(crate) fn play_episode(&mut self) -> Result<Row> {
         let e = self.episode;
         let seed = episode_seed(self.seed, e);
         let (total, satisfaction, produced) = if self.is_demo_episode(e) {
@@ -512,12 +552,6 @@ impl Trainer {
             self.learner_episode(seed)?
         };
         self.episode += 1;
-        let validation =
-            if self.h.select_every > 0 && self.episode.is_multiple_of(self.h.select_every) {
-                Some(self.validate()?)
-            } else {
-                None
-            };
         Ok(Row {
             episode: self.episode,
             seed,
@@ -526,7 +560,7 @@ impl Trainer {
             produced,
             updates: self.updates,
             wall_s: self.wall_s(),
-            validation,
+            validation: None,
         })
     }
 
@@ -697,18 +731,25 @@ impl Trainer {
     /// Mean satisfaction of the current greedy policy (through the policy
     /// file's light path, exactly as `simulate --policy` runs it) on the
     /// validation seeds; keeps it as the best policy when it beats every
-    /// earlier validation.
-    fn validate(&mut self) -> Result<f64> {
+    /// earlier validation. `poll` is asked on this thread whenever more
+    /// validation shifts have finished (`TrainPhase::Validation`); when it
+    /// says stop the validation ends with `Err(Cancelled)`, its score
+    /// unused.
+    pub(crate) fn validate(
+        &mut self,
+        poll: &mut dyn FnMut(super::TrainPhase) -> bool,
+    ) -> Result<f64> {
         let (meta, tensors) = self.current_policy()?;
         let bytes = policy_bytes(&meta, &tensors)?;
         let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
-        let ms = crate::eval::run_episodes(
+        let of = self.h.select_episodes;
+        let ms = crate::eval::run_episodes_polled(
             &self.line,
             || NeuralPolicy::from_bytes(&bytes, "validation"),
-            self.h.select_episodes,
+            of,
             self.h.select_seed,
             threads,
-            &|| {},
+            &mut |done| poll(super::TrainPhase::Validation { done, of }),
         )?;
         let score = ms.iter().map(|m| m.satisfaction).sum::<f64>() / ms.len() as f64;
         if self.best.as_ref().is_none_or(|(b, _, _)| score > *b) {

@@ -66,13 +66,26 @@ pub const BASE_SEED: u64 = 700_000;
 pub const CHECK_SHIFTS: u64 = 8;
 /// Seed of the first of those shifts.
 pub const CHECK_SEED: u64 = 710_000;
+/// Shifts [`Rollout::teacher_for`] simulates: every rule but `random` on
+/// [`BASE_SHIFTS`], then the planner and its base on [`CHECK_SHIFTS`].
+pub const TEACHER_SHIFTS: u64 = (RuleKind::ALL.len() as u64 - 1) * BASE_SHIFTS + 2 * CHECK_SHIFTS;
 
-/// Mean satisfaction of `policy` on `line` over `n` shifts from `seed`.
-fn mean_satisfaction(line: &Arc<Line>, policy: &mut dyn Policy, seed: u64, n: u64) -> f64 {
+/// Mean satisfaction of `policy` on `line` over `n` shifts from `seed`;
+/// `None` when `poll`, asked before every shift, says stop.
+fn mean_satisfaction(
+    line: &Arc<Line>,
+    policy: &mut dyn Policy,
+    seed: u64,
+    n: u64,
+    poll: &mut dyn FnMut() -> bool,
+) -> Option<f64> {
     let mut sim = Sim::new(line.clone(), seed);
     let mut mask = Vec::new();
     let mut total = 0.0;
     for i in 0..n {
+        if !poll() {
+            return None;
+        }
         sim.reset(seed + i);
         policy.reset(seed + i);
         while !sim.done() {
@@ -83,7 +96,7 @@ fn mean_satisfaction(line: &Arc<Line>, policy: &mut dyn Policy, seed: u64, n: u6
         let demand: f64 = sim.plant_state().demand.iter().sum();
         total += satisfied(&sim) / demand.max(1.0);
     }
-    total / n as f64
+    Some(total / n as f64)
 }
 
 fn splitmix(mut z: u64) -> u64 {
@@ -232,17 +245,25 @@ impl Rollout {
     /// `line` over [`BASE_SHIFTS`] shifts from [`BASE_SEED`] (paired; ties
     /// to the earlier rule of [`RuleKind::ALL`]). Deterministic.
     pub fn best_base(line: &Arc<Line>) -> RuleKind {
+        Rollout::best_base_polled(line, &mut || true).unwrap_or(RuleKind::FcfsBacklog)
+    }
+
+    /// [`best_base`](Rollout::best_base), asking `poll` before every shift
+    /// it simulates ([`TEACHER_SHIFTS`] in all with the check of
+    /// [`teacher_for`](Rollout::teacher_for)); `None` when it says stop.
+    pub fn best_base_polled(line: &Arc<Line>, poll: &mut dyn FnMut() -> bool) -> Option<RuleKind> {
         let mut best = (f64::NEG_INFINITY, RuleKind::FcfsBacklog);
         for kind in RuleKind::ALL {
             if kind == RuleKind::Random {
                 continue;
             }
-            let total = mean_satisfaction(line, &mut Rule::new(kind), BASE_SEED, BASE_SHIFTS);
+            let total =
+                mean_satisfaction(line, &mut Rule::new(kind), BASE_SEED, BASE_SHIFTS, poll)?;
             if total > best.0 {
                 best = (total, kind);
             }
         }
-        best.1
+        Some(best.1)
     }
 
     /// The learners' default demonstrator on `line`: the planner over the
@@ -252,15 +273,26 @@ impl Rollout {
     /// robot on a long, lightly loaded line: `docs/learning.md`), and a
     /// teacher worse than a rule would only teach the learners that.
     pub fn teacher_for(line: &Arc<Line>) -> Box<dyn Policy + Send> {
-        let mut planner = Rollout::for_line(line);
+        Rollout::teacher_for_polled(line, &mut || true).expect("never stopped")
+    }
+
+    /// [`teacher_for`](Rollout::teacher_for), asking `poll` before each of
+    /// the [`TEACHER_SHIFTS`] shifts it simulates (the planner's shifts take
+    /// about a second each on the case study, far longer on large lines),
+    /// so that a host can cancel within one shift; `None` when it says stop.
+    pub fn teacher_for_polled(
+        line: &Arc<Line>,
+        poll: &mut dyn FnMut() -> bool,
+    ) -> Option<Box<dyn Policy + Send>> {
+        let mut planner = Rollout::over(Rollout::best_base_polled(line, poll)?);
         let base = planner.base();
-        let p = mean_satisfaction(line, &mut planner, CHECK_SEED, CHECK_SHIFTS);
-        let r = mean_satisfaction(line, &mut Rule::new(base), CHECK_SEED, CHECK_SHIFTS);
-        if p > r {
+        let p = mean_satisfaction(line, &mut planner, CHECK_SEED, CHECK_SHIFTS, poll)?;
+        let r = mean_satisfaction(line, &mut Rule::new(base), CHECK_SEED, CHECK_SHIFTS, poll)?;
+        Some(if p > r {
             Box::new(planner)
         } else {
             Box::new(Rule::new(base))
-        }
+        })
     }
 
     /// The score of `action` for `robot` on the future seeded `future`.

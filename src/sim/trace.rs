@@ -261,6 +261,17 @@ impl TraceEvent {
     }
 }
 
+impl super::Sim {
+    /// Forget the events recorded so far and go on recording (a consumer
+    /// that takes them call by call, e.g. the C ABI's trace callback, keeps
+    /// the recording from growing over the episode).
+    pub fn clear_trace(&mut self) {
+        if let Some(rec) = self.trace.0.as_deref_mut() {
+            rec.events.clear();
+        }
+    }
+}
+
 /// Where a simulator records its trace. Cloning gives an empty slot: a copy
 /// of a simulator (a planner's lookahead) does not record.
 #[derive(Debug, Default)]

@@ -447,6 +447,22 @@ pub fn run(args: TrainArgs) -> Result<()> {
     );
     let mut first = true;
     let mut progress = |r: &EpisodeReport| {
+        // From inside a long step (the demonstrator check, a validation):
+        // say where the run is and let Ctrl-C stop it there.
+        match r.phase {
+            learn::TrainPhase::Episode => {}
+            learn::TrainPhase::Demonstrator { done, of } => {
+                bar.set_message(format!("checking the demonstrator: shift {done}/{of}"));
+                return !stop.load(Ordering::SeqCst);
+            }
+            learn::TrainPhase::Validation { done, of } => {
+                bar.set_message(format!(
+                    "validating after episode {}: {done}/{of} shifts",
+                    r.episode
+                ));
+                return !stop.load(Ordering::SeqCst);
+            }
+        }
         trained += 1;
         if first {
             bar.set_position(r.episode.saturating_sub(1) as u64);
