@@ -703,8 +703,13 @@ typedef struct FmsTrainProgress {
 /**
  * Called after every training episode (on the thread that called
  * `fms_train`) with `user_data` and what the episode gave (`progress`,
- * valid during the call only). Return 0 to go on, non-zero to cancel: the
- * files are saved, then `fms_train` returns `FMS_CANCELLED`.
+ * valid during the call only), and, with
+ * `FmsTrainOptions.progress_within_steps` (the default), from inside every
+ * long step too (`progress->phase`: before each shift of the demonstrator
+ * check, after each validation shift), so that no more than about one
+ * shift passes between two calls. Return 0 to go on, non-zero to cancel:
+ * the files of the episodes done are saved (none when no episode has
+ * ended), then `fms_train` returns `FMS_CANCELLED`.
  */
 typedef int32_t (*FmsProgressFn)(void *user_data,
                                  const struct FmsTrainProgress *progress);

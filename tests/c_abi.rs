@@ -407,17 +407,6 @@ fn downstream_first(line: &Line, obs: &[f32], mask: &[bool]) -> usize {
     line.n_actions() - 1
 }
 
-/// Every dispatching rule, and the planner, as an `FmsPolicy` driving the
-/// simulator through the C ABI as a gateway would (the sim's plant state to
-/// `fms_policy_decide_epoch`, the joint assignment back with
-/// `fms_sim_act_epoch`; the planner robot by robot with
-/// `fms_policy_decide_sim`) gives the episode `fmsched simulate --policy`
-/// gives, seed for seed: the same production, demand, rewards, PPL and
-/// decisions. (`fms_sim_act_epoch` has every pending robot act, a wait
-/// included; the simulator's own loop leaves the robots a
-/// workcenter-initiated rule does not pick unasked, so for those rules the
-/// CLI counts the episode's waits out of its decisions.)
-#[cfg(feature = "cli")]
 /// One trace event as `tests/c/trace_callback.c` prints it: time, kind,
 /// then machine, robot, product, buffer, from, to, action, status (-1 where
 /// the kind has none) and epoch.
@@ -552,7 +541,7 @@ fn the_trace_callback_gets_the_simulators_trace() {
             let mut epoch = 0u64;
             loop {
                 let pending = sim.pending().to_vec();
-                if epoch % 2 == 0 {
+                if epoch.is_multiple_of(2) {
                     for &r in &pending {
                         sim.action_mask(r as usize, &mut mask);
                         let a = mask.iter().position(|&m| m).unwrap();
@@ -699,6 +688,17 @@ int main(int argc, char **argv) {
     assert_eq!(field(&out, "budget")[0], 1.0, "{out}");
 }
 
+/// Every dispatching rule, and the planner, as an `FmsPolicy` driving the
+/// simulator through the C ABI as a gateway would (the sim's plant state to
+/// `fms_policy_decide_epoch`, the joint assignment back with
+/// `fms_sim_act_epoch`; the planner robot by robot with
+/// `fms_policy_decide_sim`) gives the episode `fmsched simulate --policy`
+/// gives, seed for seed: the same production, demand, rewards, PPL and
+/// decisions. (`fms_sim_act_epoch` has every pending robot act, a wait
+/// included; the simulator's own loop leaves the robots a
+/// workcenter-initiated rule does not pick unasked, so for those rules the
+/// CLI counts the episode's waits out of its decisions.)
+#[cfg(feature = "cli")]
 #[test]
 fn every_rule_through_the_abi_gives_the_cli_episode() {
     use fmsched::RuleKind;
