@@ -559,6 +559,11 @@ pub fn run(args: TrainArgs) -> Result<()> {
             }
             crate::emit(&text)
         }
+        Err(Error::Cancelled) if !args.out.join("checkpoint.safetensors").exists() => {
+            // Stopped in the demonstrator check, before the first episode.
+            eprintln!("stopped before the first episode ended: nothing was written");
+            Err(Error::Cancelled)
+        }
         Err(Error::Cancelled) => {
             if let Err(e) = redraw_curve(&args, &line, &opts, &title, None) {
                 eprintln!("warning: curve.png not redrawn: {e}");
