@@ -599,7 +599,7 @@ fn reward_follows_eq_6() {
     }
 }
 
-/// The LP bound of spec 7 on cases solvable by hand.
+/// The LP bound of docs/model.md §7 on cases solvable by hand.
 #[test]
 fn upper_bound_by_hand() {
     use fmsched::bound::{expected_upper_bound, upper_bound};

@@ -156,12 +156,12 @@ fn case_study_parses_to_the_spec_numbers() {
     for &x in &line.demand.mix {
         assert!((x - 1.0 / 3.0).abs() < 1e-15);
     }
-    // About 85 per type per shift (spec 8): 32 * 8 / 3.
+    // About 85 per type per shift (docs/model.md §8): 32 * 8 / 3.
     assert!((line.demand.expected(0, line.horizon_s) - 256.0 / 3.0).abs() < 1e-9);
     assert_eq!(line.reward.ppl, 1.0);
     assert_eq!(line.reward.delay, vec![1.0; 3]);
     assert_eq!(line.reward.surfeit, vec![0.0; 3]);
-    // S_sc by highest load rho_j = share * CT_j / e_j (spec 4):
+    // S_sc by highest load rho_j = share * CT_j / e_j (docs/model.md §4):
     // S1 1 * 85 * 21/16 = 111.6, S2 2/3 * 80 * 17/14 = 64.8,
     // S3 2/3 * 95 * 26/22 = 74.8, S4 1 * 90 * 24/20 = 108: S1, not the
     // machine of highest cycle time (S3).

@@ -1,4 +1,4 @@
-//! Determinism and common random numbers (spec 6): one seed gives one
+//! Determinism and common random numbers (docs/model.md §6): one seed gives one
 //! episode, bit for bit; two policies with one seed meet the same failures
 //! and the same orders; parallel runs agree with serial ones; reset equals
 //! a fresh simulator.

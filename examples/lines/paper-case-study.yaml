@@ -1,4 +1,4 @@
-# The paper's case study (Waseem & Chang, Tables 2 and 3; spec section 8).
+# The paper's case study (Waseem & Chang, Tables 2 and 3; docs/model.md).
 name: paper-case-study
 horizon_h: 8                 # one episode = one shift
 travel_s: 5                  # T_travel between adjacent machines

@@ -1,4 +1,4 @@
-# Random line 128 of seed 9 from `fmsched gen-lines -n 1000 -s 9` (paper's ranges, spec section 5.1/8),
+# Random line 128 of seed 9 from `fmsched gen-lines -n 1000 -s 9` (paper's ranges, docs/model.md §8),
 # the first of them with 10 machines, 9 buffers, 6 product types and 6 robots; renamed.
 # Demand: a fraction in [0.80, 0.95] of the capacity for the mix, robot travel included.
 name: random-9-128-m10-r6-p6

@@ -1,5 +1,5 @@
 //! Random lines drawn from the ranges of the paper's study (section 5.1,
-//! spec section 8), each valid by construction.
+//! docs/model.md §8), each valid by construction.
 //!
 //! What is drawn, uniformly and independently unless said otherwise:
 //! - machines `M` in `3..=10`, robots in `1..=6`, product types in `2..=6`;
@@ -22,7 +22,7 @@
 //!   where `d` is the mean distance in machine positions between two robot
 //!   tasks drawn independently from where the tasks are (one task per machine
 //!   on a route per unit). Without that travel allowance, which the bound of
-//!   spec 7 leaves out, lines of many machines and one robot were given demand
+//!   docs/model.md §7 leaves out, lines of many machines and one robot were given demand
 //!   no schedule could meet (attainment about 0.35 under every rule). The
 //!   paper's case study runs at about 0.99 of this capacity; `f < 1` keeps
 //!   random lines loaded but feasible before blocking, starvation and robots

@@ -1,4 +1,4 @@
-# Random line 3 of seed 2026: fmsched gen-lines (paper's ranges, spec section 8;
+# Random line 3 of seed 2026: fmsched gen-lines (paper's ranges, docs/model.md §8;
 # demand: a fraction in [0.80, 0.95] of the capacity for the mix, robot travel included).
 name: random-2026-003
 horizon_h: 8.0
