@@ -31,12 +31,14 @@ mod line;
 mod plant;
 mod policy;
 mod sim;
+mod trace;
 mod train;
 
 pub use line::*;
 pub use plant::*;
 pub use policy::*;
 pub use sim::*;
+pub use trace::*;
 pub use train::*;
 
 use crate::error::Error;
@@ -76,6 +78,9 @@ pub enum FmsStatus {
     FMS_TRAIN_ERROR = 11,
     /// Any other internal failure (e.g. the upper-bound LP).
     FMS_INTERNAL_ERROR = 12,
+    /// An episode spent its event budget (`fms_sim_set_event_budget`)
+    /// before the end of the shift; the sim is done until it is reset.
+    FMS_EVENT_BUDGET = 13,
 }
 
 /// An error on its way to the C caller.
@@ -116,6 +121,7 @@ impl From<Error> for FfiError {
             Error::Bound(_) => FmsStatus::FMS_INTERNAL_ERROR,
             Error::Train(_) => FmsStatus::FMS_TRAIN_ERROR,
             Error::Cancelled => FmsStatus::FMS_CANCELLED,
+            Error::EventBudget { .. } => FmsStatus::FMS_EVENT_BUDGET,
         };
         FfiError::new(status, e.to_string())
     }
@@ -361,7 +367,7 @@ pub(crate) unsafe fn read_growable<T: Growable>(ptr: *const T, name: &str) -> Ff
             return Err(FfiError::new(
                 FmsStatus::FMS_UNSUPPORTED,
                 format!(
-                    "{name}: struct_size {size} is from a newer header and sets a field this                      library (ABI {FMS_ABI_VERSION}, {own} bytes) does not know (byte {})",
+                    "{name}: struct_size {size} is from a newer header and sets a field this library (ABI {FMS_ABI_VERSION}, {own} bytes) does not know (byte {})",
                     own + i
                 ),
             ));
@@ -488,6 +494,7 @@ pub extern "C" fn fms_status_name(status: i32) -> *const c_char {
         10 => c"FMS_PANIC",
         11 => c"FMS_TRAIN_ERROR",
         12 => c"FMS_INTERNAL_ERROR",
+        13 => c"FMS_EVENT_BUDGET",
         _ => c"FMS_UNKNOWN_STATUS",
     };
     s.as_ptr()
@@ -520,6 +527,7 @@ mod tests {
             FmsStatus::FMS_PANIC,
             FmsStatus::FMS_TRAIN_ERROR,
             FmsStatus::FMS_INTERNAL_ERROR,
+            FmsStatus::FMS_EVENT_BUDGET,
         ];
         for (i, s) in all.iter().enumerate() {
             assert_eq!(*s as i32, i as i32);

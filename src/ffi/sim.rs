@@ -21,6 +21,8 @@ pub struct FmsSim {
     extras: std::cell::RefCell<(Vec<f64>, Vec<f64>)>,
     /// The copy `fms_sim_act_epoch` applies a joint assignment on first.
     scratch: Option<Box<Sim>>,
+    /// The trace callback (`fms_sim_set_trace`).
+    pub(crate) trace_sink: Option<super::trace::TraceSink>,
 }
 
 impl FmsSim {
@@ -30,6 +32,7 @@ impl FmsSim {
             sim,
             extras: std::cell::RefCell::new((vec![0.0; m], vec![0.0; l])),
             scratch: None,
+            trace_sink: None,
         }
     }
 }
@@ -109,7 +112,9 @@ pub unsafe extern "C" fn fms_sim_new(
 pub unsafe extern "C" fn fms_sim_reset(sim: *mut FmsSim, seed: u64) -> FmsStatus {
     ffi_boundary!("fms_sim_reset", {
         // SAFETY: the caller passes NULL or a live sim used by no one else.
-        unsafe { req_mut(sim, "sim") }?.sim.reset(seed);
+        let s = unsafe { req_mut(sim, "sim") }?;
+        s.sim.reset(seed);
+        s.deliver_trace();
         Ok(())
     })
 }
@@ -270,6 +275,7 @@ pub unsafe extern "C" fn fms_sim_act(sim: *mut FmsSim, robot: u32, action: u32) 
         // SAFETY: the caller passes NULL or a live sim used by no one else.
         let s = unsafe { req_mut(sim, "sim") }?;
         s.sim.act(robot as usize, action as usize)?;
+        s.deliver_trace();
         Ok(())
     })
 }
@@ -278,13 +284,22 @@ pub unsafe extern "C" fn fms_sim_act(sim: *mut FmsSim, robot: u32, action: u32) 
 /// that have not acted wait. Writes time, reward of the interval and whether
 /// the shift has ended to `*out`. After the end it returns `done = 1` and a
 /// reward of 0 again. Invalidates pointers from `fms_sim_plant_state`.
+///
+/// Bounded work: when the episode spends its event budget
+/// (`fms_sim_set_event_budget`) the call stops there and fails with
+/// `FMS_EVENT_BUDGET` (the message names the seed, the events and the time
+/// reached; `*out` is untouched); the sim is then done, and every further
+/// advance fails the same way until `fms_sim_reset`.
 #[no_mangle]
 pub unsafe extern "C" fn fms_sim_advance(sim: *mut FmsSim, out: *mut FmsStep) -> FmsStatus {
     ffi_boundary!("fms_sim_advance", {
         // SAFETY: the caller passes NULL or a live sim used by no one else.
         let s = unsafe { req_mut(sim, "sim") }?;
         let out = out_ptr(out, "out")?;
+        s.sim.check_events()?;
         let step = s.sim.advance();
+        s.deliver_trace();
+        s.sim.check_events()?;
         // SAFETY: checked by `out_ptr`.
         unsafe {
             *out = FmsStep {
@@ -293,6 +308,24 @@ pub unsafe extern "C" fn fms_sim_advance(sim: *mut FmsSim, out: *mut FmsStep) ->
                 done: step.done as u8,
             }
         };
+        Ok(())
+    })
+}
+
+/// Let every episode of `sim` handle at most `max_events` events (orders,
+/// failures, repairs, operation ends, arrivals), from the episode's start;
+/// 0 restores the default, 1e8 (twice the most a line that passes
+/// validation may need: docs/c-abi.md, "Limits"). An episode that reaches
+/// it stops, and `fms_sim_advance` returns `FMS_EVENT_BUDGET`. The budget
+/// stays across `fms_sim_reset`. A host that must bound one call's time
+/// sets a smaller one (the simulator handles about 10 million events a
+/// second).
+#[no_mangle]
+pub unsafe extern "C" fn fms_sim_set_event_budget(sim: *mut FmsSim, max_events: u64) -> FmsStatus {
+    ffi_boundary!("fms_sim_set_event_budget", {
+        // SAFETY: the caller passes NULL or a live sim used by no one else.
+        let s = unsafe { req_mut(sim, "sim") }?;
+        s.sim.set_event_budget(max_events);
         Ok(())
     })
 }
@@ -436,6 +469,10 @@ pub unsafe extern "C" fn fms_sim_act_epoch(
                 ));
             }
         }
+        // The acts in the order they succeed on the copy: replayed on the
+        // sim itself when it records a trace (a copy does not record).
+        let mut order: Vec<(usize, usize)> = Vec::new();
+        let tracing = s.sim.records_trace();
         let work: &mut Sim = match &mut s.scratch {
             Some(w) => {
                 w.copy_from(&s.sim);
@@ -456,6 +493,9 @@ pub unsafe extern "C" fn fms_sim_act_epoch(
                 if a as usize != wait && work.awaits(r) && work.act(r, a as usize).is_ok() {
                     left -= 1;
                     progress = true;
+                    if tracing {
+                        order.push((r, a as usize));
+                    }
                 }
             }
             if !progress {
@@ -479,9 +519,18 @@ pub unsafe extern "C" fn fms_sim_act_epoch(
         for r in 0..actions.len() {
             if work.awaits(r) {
                 work.act(r, wait)?;
+                if tracing {
+                    order.push((r, wait));
+                }
             }
         }
-        if let Some(w) = s.scratch.as_mut() {
+        if tracing {
+            // The same acts on the same state: each succeeds again.
+            for (r, a) in order {
+                s.sim.act(r, a)?;
+            }
+            s.deliver_trace();
+        } else if let Some(w) = s.scratch.as_mut() {
             std::mem::swap(&mut s.sim, &mut **w);
         }
         Ok(())
