@@ -218,6 +218,7 @@ fn evaluate(
         ev.episodes as usize,
         ev.seed,
         threads.min(ev.episodes as usize),
+        fmsched::sim::DEFAULT_EVENT_BUDGET,
         false,
     )?;
     Ok(Eval::new(&l.key, label, &l.line, &batch.metrics))
