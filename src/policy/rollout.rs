@@ -70,31 +70,59 @@ pub const CHECK_SEED: u64 = 710_000;
 /// [`BASE_SHIFTS`], then the planner and its base on [`CHECK_SHIFTS`].
 pub const TEACHER_SHIFTS: u64 = (RuleKind::ALL.len() as u64 - 1) * BASE_SHIFTS + 2 * CHECK_SHIFTS;
 
+/// Satisfaction of `policy` on the shift `seed` of `line`.
+fn shift_satisfaction<P: Policy + ?Sized>(line: &Arc<Line>, policy: &mut P, seed: u64) -> f64 {
+    let mut sim = Sim::new(line.clone(), seed);
+    let mut mask = Vec::new();
+    policy.reset(seed);
+    while !sim.done() {
+        // Rules and the planner never propose an infeasible action.
+        let _ = policy.decide_epoch(&mut Epoch::lenient(&mut sim, &mut mask));
+        sim.advance();
+    }
+    let demand: f64 = sim.plant_state().demand.iter().sum();
+    satisfied(&sim) / demand.max(1.0)
+}
+
 /// Mean satisfaction of `policy` on `line` over `n` shifts from `seed`;
-/// `None` when `poll`, asked before every shift, says stop.
-fn mean_satisfaction(
+/// `None` when `poll`, asked before every shift, says stop. With two or
+/// more cores the shifts run two at a time (the second on a copy of the
+/// policy: a shift depends only on its seed, [`Policy::reset`]); the sum
+/// is taken in shift order either way, so the mean is the same bytes.
+fn mean_satisfaction<P: Policy + Clone + Send>(
     line: &Arc<Line>,
-    policy: &mut dyn Policy,
+    policy: &mut P,
     seed: u64,
     n: u64,
     poll: &mut dyn FnMut() -> bool,
 ) -> Option<f64> {
-    let mut sim = Sim::new(line.clone(), seed);
-    let mut mask = Vec::new();
+    let pairs = std::thread::available_parallelism().map_or(1, |c| c.get()) >= 2;
     let mut total = 0.0;
-    for i in 0..n {
-        if !poll() {
-            return None;
+    let mut i = 0;
+    while i < n {
+        if pairs && i + 1 < n {
+            if !poll() || !poll() {
+                return None;
+            }
+            let mut other = policy.clone();
+            let (a, b) = std::thread::scope(|s| {
+                let second = s.spawn(|| shift_satisfaction(line, &mut other, seed + i + 1));
+                let first = shift_satisfaction(line, policy, seed + i);
+                (first, second.join())
+            });
+            // A panic on the second thread is a bug; run that shift here
+            // rather than lose the answer.
+            let b = b.unwrap_or_else(|_| shift_satisfaction(line, policy, seed + i + 1));
+            total += a;
+            total += b;
+            i += 2;
+        } else {
+            if !poll() {
+                return None;
+            }
+            total += shift_satisfaction(line, policy, seed + i);
+            i += 1;
         }
-        sim.reset(seed + i);
-        policy.reset(seed + i);
-        while !sim.done() {
-            // Rules and the planner never propose an infeasible action.
-            let _ = policy.decide_epoch(&mut Epoch::lenient(&mut sim, &mut mask));
-            sim.advance();
-        }
-        let demand: f64 = sim.plant_state().demand.iter().sum();
-        total += satisfied(&sim) / demand.max(1.0);
     }
     Some(total / n as f64)
 }
