@@ -152,14 +152,14 @@ impl Reduced {
             lp.push(&row);
         }
         // Machine time.
-        for j in 0..m {
+        for (j, &down) in downtime_s.iter().enumerate() {
             row.fill(0.0);
-            for l in 0..n_l {
-                if let Some(&v) = var.get(j * n_l + l).filter(|&&v| v != usize::MAX) {
+            for (l, &v) in var[j * n_l..(j + 1) * n_l].iter().enumerate() {
+                if v != usize::MAX {
                     row[v] += line.cycle_time(j, l);
                 }
             }
-            row[n] = (h - downtime_s[j]).max(0.0);
+            row[n] = (h - down).max(0.0);
             lp.push(&row);
         }
         // Robot time.
@@ -167,7 +167,8 @@ impl Reduced {
         for j in 0..m {
             let mc = &line.machines[j];
             for l in 0..n_l {
-                if let Some(&v) = var.get(j * n_l + l).filter(|&&v| v != usize::MAX) {
+                let v = var[j * n_l + l];
+                if v != usize::MAX {
                     row[v] += mc.load_s + mc.unload_s;
                 }
             }

@@ -991,7 +991,7 @@ impl Sim {
         }
         let best = lanes.iter().fold(INF, |a, &b| if b < a { b } else { a });
         // An event at the horizon still happens before the shift ends.
-        if !(best <= self.line.horizon_s) {
+        if best > self.line.horizon_s {
             return (self.line.horizon_s, Event::Horizon);
         }
         let k = self
