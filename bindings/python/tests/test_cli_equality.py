@@ -83,3 +83,23 @@ def test_aec_and_gym_equal_cli(case_study, policy_path, tmp_path, which):
     assert lib["satisfaction"] == summary["satisfaction"]
     assert lib["produced"] == summary["produced"]
     assert lib["reward"] == summary["reward"]
+
+
+def test_example_prints_the_cli_satisfaction(tmp_path):
+    """examples/python/pettingzoo_policies.py prints what `fmsched simulate` does."""
+    import re
+    import sys
+
+    from conftest import POLICY, REPO
+
+    episodes = 3
+    res = subprocess.run(
+        [sys.executable, str(REPO / "examples" / "python" / "pettingzoo_policies.py"),
+         str(episodes), "1"],
+        capture_output=True, text=True, check=True,
+    )
+    printed = [float(x) for x in re.findall(r"satisfaction (\d\.\d+)", res.stdout)]
+    assert len(printed) == 2
+    for spec, got in zip(["fcfs-backlog", str(POLICY)], printed):
+        summary, _, _ = cli_run(spec, episodes, 1, tmp_path)
+        assert got == round(summary["satisfaction"], 4)
