@@ -183,9 +183,7 @@ fn line_of(obj: &Bound<'_, PyAny>) -> PyResult<Arc<RLine>> {
             ),
         )
     })?;
-    config::load_line(&path)
-        .map(Arc::new)
-        .or_py(obj.py())
+    config::load_line(&path).map(Arc::new).or_py(obj.py())
 }
 
 fn action_name(line: &RLine, a: usize) -> Option<String> {
@@ -364,7 +362,14 @@ impl Line {
             .sum();
         d.set_item("expected_demand", demand)?;
         d.set_item("upper_bound", bound)?;
-        d.set_item("upper_bound_satisfaction", if demand > 0.0 { (bound / demand).min(1.0) } else { 1.0 })?;
+        d.set_item(
+            "upper_bound_satisfaction",
+            if demand > 0.0 {
+                (bound / demand).min(1.0)
+            } else {
+                1.0
+            },
+        )?;
         d.set_item("horizon_h", h)?;
         Ok(d)
     }
@@ -505,6 +510,17 @@ impl Sim {
         check_robot(self.sim.line(), robot)?;
         Ok(self.sim.awaits(robot))
     }
+    /// The first pending robot that has not acted yet in this epoch, in
+    /// robot order (None when every pending robot has acted, or the shift
+    /// has ended): whose turn it is.
+    #[getter]
+    fn next_robot(&self) -> Option<u32> {
+        self.sim
+            .pending()
+            .iter()
+            .copied()
+            .find(|&r| self.sim.awaits(r as usize))
+    }
     /// Per robot, the action applied in this epoch (the wait until it acts).
     #[getter]
     fn epoch_actions(&self) -> Vec<u32> {
@@ -619,7 +635,7 @@ impl Sim {
     /// jointly, strictly, as `fmsched simulate` does) and return the sum of
     /// the rewards from here on. Releases the GIL.
     fn run(&mut self, py: Python<'_>, policy: &Policy) -> PyResult<f64> {
-        let mut guard = policy.lock()?;
+        let mut guard = policy.lock(py)?;
         guard.check_line(self.sim.line()).or_py(py)?;
         let (sim, mask) = (&mut self.sim, &mut self.mask);
         let inner = &mut *guard;
@@ -656,10 +672,7 @@ impl Sim {
         let d = PyDict::new(py);
         d.set_item("time_s", ps.time_s)?;
         let ms = ps.machines;
-        d.set_item(
-            "up",
-            PyArray1::from_iter(py, ms.iter().map(|m| m.up)),
-        )?;
+        d.set_item("up", PyArray1::from_iter(py, ms.iter().map(|m| m.up)))?;
         d.set_item(
             "assigned",
             PyArray1::from_iter(py, ms.iter().map(|m| m.assigned)),
@@ -833,15 +846,29 @@ impl Policy {
             }),
         }
     }
-    fn lock(&self) -> PyResult<MutexGuard<'_, PolicyInner>> {
-        // A poisoned lock means an earlier call panicked (PyO3 turned it into
-        // PanicException); the policy's scratch state may be half-written.
-        self.inner.lock().map_err(|_| {
-            FmschedError::new_err("an earlier call on this policy failed inside; make a new one")
-        })
+    /// The policy's state. Another thread may hold it with the GIL
+    /// released (`Sim.run`, `simulate`, the planner's `decide`): wait for
+    /// it without the GIL, or that thread could never take the GIL back.
+    fn lock(&self, py: Python<'_>) -> PyResult<MutexGuard<'_, PolicyInner>> {
+        use std::sync::TryLockError;
+        loop {
+            match self.inner.try_lock() {
+                Ok(g) => return Ok(g),
+                Err(TryLockError::WouldBlock) => {
+                    py.detach(|| std::thread::sleep(std::time::Duration::from_micros(50)))
+                }
+                // A poisoned lock means an earlier call panicked (PyO3 turned
+                // it into PanicException); the scratch state may be half-written.
+                Err(TryLockError::Poisoned(_)) => {
+                    return Err(FmschedError::new_err(
+                        "an earlier call on this policy failed inside; make a new one",
+                    ))
+                }
+            }
+        }
     }
-    fn kind_clone(&self) -> PyResult<Kind> {
-        Ok(self.lock()?.kind.clone())
+    fn kind_clone(&self, py: Python<'_>) -> PyResult<Kind> {
+        Ok(self.lock(py)?.kind.clone())
     }
 }
 
@@ -873,9 +900,8 @@ impl Policy {
             return Ok(Policy::of(Kind::Rule(Rule::new(k))));
         }
         if name == "rollout" || name.starts_with("rollout:") {
-            let line = line.ok_or_else(|| {
-                arg_err("line", "the rollout planner needs the line it plans on")
-            })?;
+            let line = line
+                .ok_or_else(|| arg_err("line", "the rollout planner needs the line it plans on"))?;
             let line = line_of(line)?;
             let r = Rollout::from_spec(name, &line, "name").or_py(py)?;
             return Ok(Policy::of(Kind::Rollout(line, Box::new(r))));
@@ -928,8 +954,8 @@ impl Policy {
 
     /// `trained`, `rule` or `planner`.
     #[getter]
-    fn kind(&self) -> PyResult<&'static str> {
-        Ok(match self.lock()?.kind {
+    fn kind(&self, py: Python<'_>) -> PyResult<&'static str> {
+        Ok(match self.lock(py)?.kind {
             Kind::Neural(_) => "trained",
             Kind::Rule(_) => "rule",
             Kind::Rollout(..) => "planner",
@@ -941,7 +967,7 @@ impl Policy {
     /// its name and kind.
     #[getter]
     fn info<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
-        let g = self.lock()?;
+        let g = self.lock(py)?;
         let d = PyDict::new(py);
         d.set_item("name", &self.name)?;
         if let Kind::Neural(p) = &g.kind {
@@ -961,7 +987,11 @@ impl Policy {
             d.set_item("extra", m.extra.clone())?;
             d.set_item("source", p.source())?;
         } else {
-            let kind = if matches!(g.kind, Kind::Rule(_)) { "rule" } else { "planner" };
+            let kind = if matches!(g.kind, Kind::Rule(_)) {
+                "rule"
+            } else {
+                "planner"
+            };
             d.set_item("kind", kind)?;
         }
         Ok(d)
@@ -970,12 +1000,12 @@ impl Policy {
     /// Whether the policy fits `line` (raises `PolicyError` if not).
     fn check_line(&self, py: Python<'_>, line: &Bound<'_, PyAny>) -> PyResult<()> {
         let l = line_of(line)?;
-        self.lock()?.check_line(&l).or_py(py)
+        self.lock(py)?.check_line(&l).or_py(py)
     }
 
     /// Start of an episode: the random rule and the planner reseed.
-    fn reset(&self, seed: u64) -> PyResult<()> {
-        self.lock()?.kind.reset(seed);
+    fn reset(&self, py: Python<'_>, seed: u64) -> PyResult<()> {
+        self.lock(py)?.kind.reset(seed);
         Ok(())
     }
 
@@ -986,7 +1016,7 @@ impl Policy {
         let sim = sim.try_borrow().map_err(|_| arg_err("sim", "is in use"))?;
         let s = &sim.sim;
         check_robot(s.line(), robot)?;
-        let mut g = self.lock()?;
+        let mut g = self.lock(py)?;
         g.check_line(s.line()).or_py(py)?;
         let inner = &mut *g;
         let (kind, mask) = (&mut inner.kind, &mut inner.mask);
@@ -1003,9 +1033,16 @@ impl Policy {
     /// `apply=True` the actions are assigned in it (what `fmsched
     /// simulate` does before it advances). Releases the GIL.
     #[pyo3(signature = (sim, apply = false))]
-    fn decide_epoch(&self, py: Python<'_>, sim: &Bound<'_, Sim>, apply: bool) -> PyResult<Vec<u32>> {
-        let mut g = self.lock()?;
-        let mut simref = sim.try_borrow_mut().map_err(|_| arg_err("sim", "is in use"))?;
+    fn decide_epoch(
+        &self,
+        py: Python<'_>,
+        sim: &Bound<'_, Sim>,
+        apply: bool,
+    ) -> PyResult<Vec<u32>> {
+        let mut g = self.lock(py)?;
+        let mut simref = sim
+            .try_borrow_mut()
+            .map_err(|_| arg_err("sim", "is in use"))?;
         let simref = &mut *simref;
         g.check_line(simref.sim.line()).or_py(py)?;
         let inner = &mut *g;
@@ -1062,15 +1099,15 @@ fn simulate<'py>(
     }
     let (spec, kind) = if let Ok(p) = policy.cast::<Policy>() {
         let p = p.get();
-        p.lock()?.check_line(&line).or_py(py)?;
-        (p.name.clone(), p.kind_clone()?)
+        p.lock(py)?.check_line(&line).or_py(py)?;
+        (p.name.clone(), p.kind_clone(py)?)
     } else if let Ok(s) = policy.extract::<String>() {
         let l = Line {
             inner: line.clone(),
         }
         .into_pyobject(py)?;
         let p = Policy::from_spec(py, &s, l.as_any())?;
-        let k = p.kind_clone()?;
+        let k = p.kind_clone(py)?;
         (s, k)
     } else {
         return Err(arg_err(
@@ -1094,7 +1131,8 @@ fn simulate<'py>(
         .detach(|| eval::run_episodes_timed(&line, make, episodes, seed, threads, &|| {}))
         .or_py(py)?;
     let wall = t0.elapsed().as_secs_f64();
-    let summary = eval::Summary::new(&line, &spec, seed, &metrics).with_timing(wall, threads, times);
+    let summary =
+        eval::Summary::new(&line, &spec, seed, &metrics).with_timing(wall, threads, times);
     let d = to_py(py, &summary)?;
     if per_episode {
         d.set_item("per_episode", to_py(py, &metrics)?)?;
@@ -1119,7 +1157,7 @@ fn agent_loop_rust(
 ) -> PyResult<(u64, f64)> {
     let line = line_of(line)?;
     let lay = self::layout(layout)?;
-    let mut g = policy.lock()?;
+    let mut g = policy.lock(py)?;
     g.check_line(&line).or_py(py)?;
     let kind = &mut g.kind;
     py.detach(|| -> fmsched::Result<(u64, f64)> {
@@ -1199,8 +1237,8 @@ fn train<'py>(
                 .call_method1("dumps", (v,))
                 .and_then(|t| t.extract())
                 .map_err(|e| arg_err(&format!("hyper[{key:?}]"), format!("not JSON: {e}")))?;
-            let value: serde_json::Value = serde_json::from_str(&text)
-                .map_err(|e| arg_err(&format!("hyper[{key:?}]"), e))?;
+            let value: serde_json::Value =
+                serde_json::from_str(&text).map_err(|e| arg_err(&format!("hyper[{key:?}]"), e))?;
             h.set(&format!("hyper[{key:?}]"), &key, &value).or_py(py)?;
         }
         h.validate("hyper").or_py(py)?;
@@ -1304,7 +1342,10 @@ fn _fmsched(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("FmschedError", py.get_type::<FmschedError>())?;
     m.add("LineError", py.get_type::<LineError>())?;
     m.add("ArgumentError", py.get_type::<ArgumentError>())?;
-    m.add("InfeasibleActionError", py.get_type::<InfeasibleActionError>())?;
+    m.add(
+        "InfeasibleActionError",
+        py.get_type::<InfeasibleActionError>(),
+    )?;
     m.add("PolicyError", py.get_type::<PolicyError>())?;
     m.add("TrainError", py.get_type::<TrainError>())?;
     m.add("TrainingCancelled", py.get_type::<TrainingCancelled>())?;

@@ -119,3 +119,22 @@ def test_callback_false_cancels_after_saving(tmp_path):
 
     with pytest.raises(RuntimeError, match="from the callback"):
         fmsched.train(line, tmp_path / "run2", episodes=50, progress=boom)
+
+
+def test_policy_shared_by_two_threads_does_not_deadlock():
+    """One thread runs a long episode under a policy with the GIL released
+    (holding the policy); another uses the same policy meanwhile. The second
+    waits for the policy without holding the GIL, so both finish."""
+    line = Line.from_yaml(with_horizon(400), "long")
+    policy = Policy.rule("fcfs-backlog")
+    sim = Sim(line, 1)
+    t = threading.Thread(target=lambda: sim.run(policy), daemon=True)
+    t.start()
+    other = Sim(line, 2)
+    decided = 0
+    while t.is_alive() and decided < 200:
+        policy.decide(other, 0)
+        decided += 1
+    t.join(timeout=60)
+    assert not t.is_alive(), "deadlock: the episode's thread never finished"
+    assert sim.done and decided > 0

@@ -68,15 +68,13 @@ def _check_infeasible(infeasible: str) -> str:
 
 def _action_int(action: Any, n_actions: int) -> int:
     """An action as a Python int, refusing what is not an integer index."""
-    if isinstance(action, (bool, np.bool_)) or action is None:
-        raise TypeError(f"an action must be an integer below {n_actions}, got {action!r}")
-    try:
-        a = int(np.asarray(action).item())
-    except (TypeError, ValueError) as e:
-        raise TypeError(
-            f"an action must be an integer below {n_actions}, got {action!r}"
-        ) from e
-    if np.asarray(action).dtype.kind not in "iu":
+    if type(action) is int:
+        a = action
+    elif isinstance(action, np.integer) or (
+        isinstance(action, np.ndarray) and action.shape == () and action.dtype.kind in "iu"
+    ):
+        a = int(action)
+    else:
         raise TypeError(f"an action must be an integer below {n_actions}, got {action!r}")
     if not 0 <= a < n_actions:
         raise ValueError(f"action {a} is not an action index below {n_actions}")
@@ -131,15 +129,12 @@ class _Core:
         """Advance while nobody awaits a decision; the reward on the way."""
         sim = self.sim
         total = 0.0
-        while not sim.done and not any(sim.awaits(r) for r in sim.pending):
+        while not sim.done and sim.next_robot is None:
             total += sim.advance()[1]
         return total
 
     def next_awaiting(self) -> Optional[int]:
-        for r in self.sim.pending:
-            if self.sim.awaits(r):
-                return r
-        return None
+        return self.sim.next_robot
 
     def close_epoch(self) -> float:
         """Run to the next epoch with a robot to decide (or the end)."""
