@@ -749,7 +749,8 @@ impl Sim {
 #[derive(Clone)]
 enum Kind {
     Neural(NeuralPolicy),
-    Rule(Rule),
+    /// Boxed: a rule's scratch is larger than a trained policy's handle.
+    Rule(Box<Rule>),
     /// The planner and the line it was made for (its base rule and
     /// futures depend on the line).
     Rollout(Arc<RLine>, Box<Rollout>),
@@ -897,7 +898,7 @@ impl Policy {
             if let Some(l) = line {
                 line_of(l)?;
             }
-            return Ok(Policy::of(Kind::Rule(Rule::new(k))));
+            return Ok(Policy::of(Kind::Rule(Box::new(Rule::new(k)))));
         }
         if name == "rollout" || name.starts_with("rollout:") {
             let line = line
