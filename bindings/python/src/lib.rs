@@ -65,6 +65,12 @@ create_exception!(
 );
 create_exception!(
     _fmsched,
+    EventBudgetError,
+    FmschedError,
+    "An episode needed more events than its budget (a line whose events come too fast for its horizon)."
+);
+create_exception!(
+    _fmsched,
     TrainingCancelled,
     FmschedError,
     "train()'s progress callback returned False; the files were saved first."
@@ -93,6 +99,7 @@ fn py_err(py: Python<'_>, e: Error) -> PyErr {
         Error::Policy { .. } => PolicyError::new_err(msg),
         Error::Bound(_) | Error::Train(_) => TrainError::new_err(msg),
         Error::Cancelled => PyKeyboardInterrupt::new_err(msg),
+        Error::EventBudget { .. } => EventBudgetError::new_err(msg),
     }
 }
 
@@ -1349,6 +1356,7 @@ fn _fmsched(m: &Bound<'_, PyModule>) -> PyResult<()> {
     )?;
     m.add("PolicyError", py.get_type::<PolicyError>())?;
     m.add("TrainError", py.get_type::<TrainError>())?;
+    m.add("EventBudgetError", py.get_type::<EventBudgetError>())?;
     m.add("TrainingCancelled", py.get_type::<TrainingCancelled>())?;
     m.add("__version__", fmsched::VERSION)?;
     Ok(())
