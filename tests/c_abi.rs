@@ -89,27 +89,77 @@ fn lib_dir() -> &'static Path {
         let profile_dir = profile_dir();
         let target_dir = profile_dir.parent().expect("target dir");
         let cargo = std::env::var("CARGO").unwrap_or_else(|_| env!("CARGO").to_string());
+        // The library as this very test binary's build made it: the same
+        // command (`cargo test`, so dev-dependencies take part in feature
+        // resolution), features and profile, so that cargo finds every unit
+        // fresh and only checks it. A `cargo build --lib` here resolved the
+        // dependencies' features without the dev-dependencies and rebuilt a
+        // large part of the tree (12 minutes of a CI run).
+        let features: Vec<&str> = [
+            ("train", cfg!(feature = "train")),
+            ("cli", cfg!(feature = "cli")),
+            ("avx512", cfg!(feature = "avx512")),
+        ]
+        .into_iter()
+        .filter_map(|(name, on)| on.then_some(name))
+        .collect();
         let mut cmd = Command::new(cargo);
         cmd.current_dir(root())
-            .args(["build", "--lib", "--no-default-features"])
+            .args([
+                "test",
+                "--no-run",
+                "--test",
+                "c_abi",
+                "--no-default-features",
+            ])
             .arg("--target-dir")
             .arg(target_dir);
-        if cfg!(feature = "train") {
-            cmd.args(["--features", "train"]);
+        if !features.is_empty() {
+            cmd.arg("--features").arg(features.join(","));
         }
         match profile_dir.file_name().and_then(|s| s.to_str()) {
-            // `cargo test` builds the library with the test profile.
-            Some("debug") => cmd.args(["--profile", "test"]),
-            Some("release") => cmd.arg("--release"),
-            Some(other) => cmd.args(["--profile", other]),
+            // `cargo test` builds with the test profile into target/debug.
+            Some("debug") => {}
+            Some("release") => {
+                cmd.arg("--release");
+            }
+            Some(other) => {
+                cmd.args(["--profile", other]);
+            }
             None => panic!("no profile directory in {}", profile_dir.display()),
         };
-        run_ok(&mut cmd);
+        cmd.arg("--message-format=json");
+        // Cargo names the library's files (`deps/libfmsched.so`, `.a`: a
+        // test build does not copy them up to `target/<profile>`).
+        let out = run_ok(&mut cmd);
+        let files: Vec<PathBuf> = out
+            .lines()
+            .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+            .filter(|m| {
+                m["reason"] == "compiler-artifact"
+                    && m["target"]["name"] == "fmsched"
+                    && m["profile"]["test"] == false
+                    && m["target"]["kind"]
+                        .as_array()
+                        .is_some_and(|k| k.iter().any(|k| k == "cdylib"))
+            })
+            .flat_map(|m| {
+                m["filenames"]
+                    .as_array()
+                    .into_iter()
+                    .flatten()
+                    .filter_map(|f| f.as_str().map(PathBuf::from))
+                    .collect::<Vec<_>>()
+            })
+            .collect();
         let dir = work_dir().join("lib");
         std::fs::create_dir_all(&dir).unwrap();
         for name in ["libfmsched.so", "libfmsched.a"] {
-            let src = profile_dir.join(name);
-            std::fs::copy(&src, dir.join(name))
+            let src = files
+                .iter()
+                .find(|f| f.file_name().is_some_and(|n| n == name))
+                .unwrap_or_else(|| panic!("cargo built no {name}: {files:?}"));
+            std::fs::copy(src, dir.join(name))
                 .unwrap_or_else(|e| panic!("copy {}: {e}", src.display()));
         }
         // What an install does (docs/c-abi.md): the file under its SONAME,

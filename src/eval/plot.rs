@@ -786,6 +786,38 @@ fn hbars(
     Ok(())
 }
 
+/// The mesh of a chart with one group of bars per product type on
+/// `0..products.len()`: each type's name under the middle of its group, no
+/// vertical grid lines.
+fn product_axis(
+    chart: &mut ChartContext<'_, BitMapBackend<'_>, Cartesian2d<RangedCoordf64, RangedCoordf64>>,
+    products: &[String],
+    y_desc: &str,
+) -> std::result::Result<(), String> {
+    chart
+        .configure_mesh()
+        .disable_x_mesh()
+        .x_labels(products.len() * 2 + 1)
+        .x_label_formatter(&|v| {
+            let c = v - v.floor();
+            if (c - 0.5).abs() < 1e-6 {
+                products
+                    .get(v.floor() as usize)
+                    .cloned()
+                    .unwrap_or_default()
+            } else {
+                String::new()
+            }
+        })
+        .y_desc(y_desc)
+        .y_label_formatter(&|v| tick(*v))
+        .label_style((SANS, 13))
+        .axis_desc_style((SANS, 13))
+        .light_line_style(WHITE)
+        .draw()
+        .map_err(s)
+}
+
 /// Draw what `fmsched compare` prints: mean satisfaction per policy with
 /// its 95% interval (left), and mean production per type against the mean
 /// demand (right).
@@ -828,29 +860,8 @@ pub fn compare_chart(path: &Path, title: &str, summaries: &[Summary]) -> Result<
             )
             .build_cartesian_2d(0.0..n_l as f64, 0.0..ymax)
             .map_err(s)?;
-        let products = summaries[0].products.clone();
-        chart
-            .configure_mesh()
-            .disable_x_mesh()
-            .x_labels(n_l * 2 + 1)
-            .x_label_formatter(&|v| {
-                let c = v - v.floor();
-                if (c - 0.5).abs() < 1e-6 {
-                    products
-                        .get(v.floor() as usize)
-                        .cloned()
-                        .unwrap_or_default()
-                } else {
-                    String::new()
-                }
-            })
-            .y_desc("units per shift (mean)")
-            .y_label_formatter(&|v| tick(*v))
-            .label_style((SANS, 13))
-            .axis_desc_style((SANS, 13))
-            .light_line_style(WHITE)
-            .draw()
-            .map_err(s)?;
+        let products = &summaries[0].products;
+        product_axis(&mut chart, products, "units per shift (mean)")?;
         let w = 0.8 / k as f64;
         for l in 0..n_l {
             for (i, sm) in summaries.iter().enumerate() {

@@ -1280,6 +1280,13 @@ fn train<'py>(
                         *raised = Some(e);
                         return false;
                     }
+                    // Inside a long step (the demonstrator check, a
+                    // validation) the library calls in too, so that Ctrl-C
+                    // above stops it within a shift; the Python callback
+                    // is called once per episode, as documented.
+                    if r.phase != learn::TrainPhase::Episode {
+                        return true;
+                    }
                     let Some(cb) = progress else { return true };
                     let call = || -> PyResult<bool> {
                         let d = PyDict::new(py);

@@ -2,7 +2,7 @@
 //! several seeds as a mean with a band, production per type with 95%
 //! intervals per policy, and histograms of paired gains over lines.
 
-use super::{colour, png, s, span, tick, SANS};
+use super::{colour, png, product_axis, s, span, tick, SANS};
 use crate::error::Result;
 use plotters::prelude::*;
 use std::path::Path;
@@ -149,28 +149,7 @@ pub fn production_chart(
             .y_label_area_size(60)
             .build_cartesian_2d(0.0..n_l as f64, 0.0..ymax)
             .map_err(s)?;
-        chart
-            .configure_mesh()
-            .disable_x_mesh()
-            .x_labels(n_l * 2 + 1)
-            .x_label_formatter(&|v| {
-                let c = v - v.floor();
-                if (c - 0.5).abs() < 1e-6 {
-                    products
-                        .get(v.floor() as usize)
-                        .cloned()
-                        .unwrap_or_default()
-                } else {
-                    String::new()
-                }
-            })
-            .y_desc("units per shift (mean, 95% interval)")
-            .y_label_formatter(&|v| tick(*v))
-            .label_style((SANS, 13))
-            .axis_desc_style((SANS, 13))
-            .light_line_style(WHITE)
-            .draw()
-            .map_err(s)?;
+        product_axis(&mut chart, products, "units per shift (mean, 95% interval)")?;
         let w = 0.8 / k as f64;
         for l in 0..n_l {
             for (i, p) in policies.iter().enumerate() {

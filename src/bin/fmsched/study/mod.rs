@@ -264,7 +264,11 @@ fn execute(plan: &Plan, run: &Run, out: &Path, threads: usize, stop: &AtomicBool
             let arc = Arc::new(l.line.clone());
             let mut last = Instant::now();
             let mut progress = |r: &EpisodeReport| {
-                if last.elapsed().as_secs_f64() >= 30.0 || r.episode == r.episodes {
+                // Calls from inside a step (the demonstrator check, a
+                // validation) only let Ctrl-C stop the run within a shift.
+                let episode_end = r.phase == learn::TrainPhase::Episode;
+                if episode_end && (last.elapsed().as_secs_f64() >= 30.0 || r.episode == r.episodes)
+                {
                     last = Instant::now();
                     eprintln!(
                         "  {id}: episode {}/{}, reward {:.1}, satisfaction {:.4}",
