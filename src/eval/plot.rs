@@ -12,6 +12,7 @@ use crate::error::{Error, Result};
 use crate::eval::Summary;
 use crate::line::Line;
 use crate::sim::{MachineStatus, TraceEvent, TraceKind};
+use plotters::coord::types::RangedCoordf64;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use std::path::Path;
