@@ -383,14 +383,7 @@ pub fn training_curve(
                         PathElement::new([(x, y), (x + 16, y)], colour(2).stroke_width(2))
                     });
             }
-            chart
-                .configure_series_labels()
-                .position(SeriesLabelPosition::LowerRight)
-                .background_style(WHITE.mix(0.85))
-                .border_style(RGBColor(200, 200, 200))
-                .label_font((SANS, 12))
-                .draw()
-                .map_err(s)?;
+            series_box(&mut chart, SeriesLabelPosition::LowerRight, 12)?;
         }
         Ok(())
     })
@@ -681,14 +674,7 @@ pub fn gantt(
                 .label(format!("{name} produced"))
                 .legend(move |(x, y)| PathElement::new([(x, y), (x + 16, y)], c.stroke_width(2)));
         }
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::UpperLeft)
-            .background_style(WHITE.mix(0.85))
-            .border_style(RGBColor(200, 200, 200))
-            .label_font((SANS, 13))
-            .draw()
-            .map_err(s)?;
+        series_box(&mut chart, SeriesLabelPosition::UpperLeft, 13)?;
         Ok(())
     })
 }
@@ -785,6 +771,22 @@ fn hbars(
             .map_err(s)?;
     }
     Ok(())
+}
+
+/// The series' labels in a box at `pos`, in the charts' one style.
+fn series_box<'a, 'b: 'a, CT: CoordTranslate>(
+    chart: &mut ChartContext<'a, BitMapBackend<'b>, CT>,
+    pos: SeriesLabelPosition,
+    size: u32,
+) -> std::result::Result<(), String> {
+    chart
+        .configure_series_labels()
+        .position(pos)
+        .background_style(WHITE.mix(0.85))
+        .border_style(RGBColor(200, 200, 200))
+        .label_font((SANS, size))
+        .draw()
+        .map_err(s)
 }
 
 /// The mesh of a chart with one group of bars per product type on
@@ -889,14 +891,7 @@ pub fn compare_chart(path: &Path, title: &str, summaries: &[Summary]) -> Result<
                 )])
                 .map_err(s)?;
         }
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::UpperRight)
-            .background_style(WHITE.mix(0.85))
-            .border_style(RGBColor(200, 200, 200))
-            .label_font((SANS, 12))
-            .draw()
-            .map_err(s)?;
+        series_box(&mut chart, SeriesLabelPosition::UpperRight, 12)?;
         Ok(())
     })
 }

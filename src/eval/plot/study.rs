@@ -2,7 +2,7 @@
 //! several seeds as a mean with a band, production per type with 95%
 //! intervals per policy, and histograms of paired gains over lines.
 
-use super::{colour, png, product_axis, s, span, tick, SANS};
+use super::{colour, png, product_axis, s, series_box, span, tick, SANS};
 use crate::error::Result;
 use plotters::prelude::*;
 use std::path::Path;
@@ -98,14 +98,7 @@ pub fn curve_bands(path: &Path, title: &str, y_desc: &str, series: &[CurveBand])
                     .map_err(s)?;
             }
         }
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::LowerRight)
-            .background_style(WHITE.mix(0.85))
-            .border_style(RGBColor(200, 200, 200))
-            .label_font((SANS, 12))
-            .draw()
-            .map_err(s)?;
+        series_box(&mut chart, SeriesLabelPosition::LowerRight, 12)?;
         Ok(())
     })
 }
@@ -185,14 +178,7 @@ pub fn production_chart(
                 )])
                 .map_err(s)?;
         }
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::UpperRight)
-            .background_style(WHITE.mix(0.85))
-            .border_style(RGBColor(200, 200, 200))
-            .label_font((SANS, 12))
-            .draw()
-            .map_err(s)?;
+        series_box(&mut chart, SeriesLabelPosition::UpperRight, 12)?;
         Ok(())
     })
 }
