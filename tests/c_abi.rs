@@ -936,6 +936,42 @@ fn simulate_links_against_the_static_library() {
     let a = run_ok(Command::new(&exe).arg(case_study()).arg("2"));
     let b = run_ok(Command::new(&dynamic).arg(case_study()).arg("2"));
     assert_eq!(a, b);
+
+    // On glibc 2.34 or later (librt and libutil folded into libc; the
+    // compiler driver adds libgcc_s) `-lpthread -ldl -lm` is all a gateway
+    // needs, with or without the training stack (docs/c-abi.md).
+    if glibc_at_least(2, 34) {
+        let minimal = work_dir().join("simulate_static_minimal");
+        run_ok(
+            Command::new(cc())
+                .args(C_FLAGS)
+                .arg(format!("-I{}", root().join("include").display()))
+                .arg(root().join("examples/c/simulate.c"))
+                .arg(lib_dir().join("libfmsched.a"))
+                .arg("-Wl,--gc-sections")
+                .args(["-lpthread", "-ldl", "-lm"])
+                .arg("-o")
+                .arg(&minimal),
+        );
+        assert_eq!(run_ok(Command::new(&minimal).arg(case_study()).arg("2")), b);
+    }
+}
+
+/// Whether the C library is glibc of at least `major.minor`
+/// (`getconf GNU_LIBC_VERSION` prints `glibc 2.36`).
+fn glibc_at_least(major: u32, minor: u32) -> bool {
+    let Ok(out) = Command::new("getconf").arg("GNU_LIBC_VERSION").output() else {
+        return false;
+    };
+    let text = String::from_utf8_lossy(&out.stdout);
+    let mut v = text
+        .trim()
+        .strip_prefix("glibc ")
+        .unwrap_or("")
+        .split('.')
+        .map(|p| p.parse::<u32>().unwrap_or(0));
+    let (a, b) = (v.next().unwrap_or(0), v.next().unwrap_or(0));
+    (a, b) >= (major, minor)
 }
 
 #[test]
