@@ -293,3 +293,107 @@ fn the_shipped_specs_are_valid() {
         assert!(out.lines().count() >= 2, "{}: {out}", p.display());
     }
 }
+
+/// A self-skipping check says so past the harness's capture, and fails
+/// instead under `FMSCHED_REQUIRE_TOOLS` (set by CI).
+fn skipped(test: &str, why: &str) {
+    use std::io::Write;
+    if std::env::var_os("FMSCHED_REQUIRE_TOOLS").is_some_and(|v| v != "0") {
+        panic!("{test}: {why}, and FMSCHED_REQUIRE_TOOLS is set");
+    }
+    let _ = writeln!(std::io::stderr(), "SKIPPED {test}: {why}");
+}
+
+/// The leading number of a Markdown cell such as `0.8574 ± 0.0204`.
+fn lead(cell: &str) -> f64 {
+    cell.split_whitespace()
+        .next()
+        .and_then(|x| x.trim_end_matches('%').parse().ok())
+        .unwrap_or_else(|| panic!("no number in {cell:?}"))
+}
+
+/// `scripts/study-paired.py` on a finished study: a table per evaluated
+/// line, each policy's mean as in tables/production.md, the reference's
+/// paired difference equal to the difference of the means.
+#[test]
+fn the_paired_script_agrees_with_the_study_tables() {
+    if Command::new("python3").arg("--version").output().is_err() {
+        return skipped(
+            "the_paired_script_agrees_with_the_study_tables",
+            "python3 not found",
+        );
+    }
+    let dir = scratch("paired");
+    let spec = spec(&dir);
+    let out = dir.join("out");
+    let o = out.display().to_string();
+    ok(fmsched(&["study", &spec, "--out", &o]));
+    let script = Path::new(ROOT).join("scripts/study-paired.py");
+    let text = ok(Command::new("python3")
+        .arg(&script)
+        .arg(&out)
+        .output()
+        .unwrap());
+    let production = std::fs::read_to_string(out.join("tables/production.md")).unwrap();
+    let mut sections = 0;
+    for section in text.split("## ").skip(1) {
+        sections += 1;
+        let line = section.lines().next().unwrap().trim();
+        // The same section of production.md: its satisfaction column.
+        let prod = production
+            .split("## ")
+            .find(|s| s.lines().next().map(str::trim) == Some(line))
+            .unwrap_or_else(|| panic!("no section {line} in production.md:\n{production}"));
+        let header: Vec<&str> = prod
+            .lines()
+            .find(|l| l.starts_with("| policy"))
+            .unwrap()
+            .split('|')
+            .map(str::trim)
+            .collect();
+        let sat_col = header.iter().position(|c| *c == "satisfaction").unwrap();
+        let rows: Vec<Vec<&str>> = section
+            .lines()
+            .filter(|l| l.starts_with("| ") && !l.starts_with("| policy"))
+            .map(|l| l.split('|').map(str::trim).collect())
+            .collect();
+        assert!(rows.len() >= 3, "{section}");
+        let reference = rows
+            .iter()
+            .find(|r| r[1] == "modified-maddpg")
+            .unwrap_or_else(|| panic!("no reference row in {section}"));
+        assert_eq!(reference[4], "-");
+        for r in &rows {
+            let p = prod
+                .lines()
+                .find(|l| l.split('|').nth(1).map(str::trim) == Some(r[1]))
+                .unwrap_or_else(|| panic!("{} not in production.md's {line}", r[1]));
+            let want = lead(p.split('|').map(str::trim).nth(sat_col).unwrap());
+            assert!(
+                (lead(r[3]) - want).abs() < 1.5e-4,
+                "{line} {}: {} vs {want}",
+                r[1],
+                r[3]
+            );
+            if r[1] != "modified-maddpg" {
+                let diff = lead(r[3 + 1]);
+                assert!(
+                    (diff - (lead(reference[3]) - lead(r[3]))).abs() < 2.5e-4,
+                    "{line} {}: paired {} against the means' {}",
+                    r[1],
+                    r[4],
+                    lead(reference[3]) - lead(r[3])
+                );
+            }
+        }
+    }
+    // Two demand variants: two evaluated lines.
+    assert_eq!(sections, 2, "{text}");
+    let bad = Command::new("python3")
+        .arg(&script)
+        .arg(dir.join("nothing"))
+        .output()
+        .unwrap();
+    assert!(!bad.status.success());
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("no runs/*.json"));
+}
