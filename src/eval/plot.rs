@@ -89,8 +89,9 @@ fn s<E: std::fmt::Display>(e: E) -> String {
     e.to_string()
 }
 
-/// Colours of the product types, the policies and the series.
-const PALETTE: [RGBColor; 8] = [
+/// Colours of the product types, the policies and the series: twelve, so
+/// that a study's four learners and eight rules each have their own.
+const PALETTE: [RGBColor; 12] = [
     RGBColor(31, 119, 180),
     RGBColor(255, 127, 14),
     RGBColor(44, 160, 44),
@@ -99,6 +100,10 @@ const PALETTE: [RGBColor; 8] = [
     RGBColor(140, 86, 75),
     RGBColor(227, 119, 194),
     RGBColor(23, 190, 207),
+    RGBColor(188, 189, 34),
+    RGBColor(127, 127, 127),
+    RGBColor(57, 59, 121),
+    RGBColor(123, 65, 115),
 ];
 
 fn colour(i: usize) -> RGBColor {
