@@ -918,10 +918,9 @@ fn static_libs() -> Vec<&'static str> {
     v
 }
 
-#[test]
-fn simulate_links_against_the_static_library() {
-    let dynamic = build("examples/c/simulate.c", "simulate_dyn");
-    let exe = work_dir().join("simulate_static");
+/// `examples/c/simulate.c` linked against `libfmsched.a` and `libs`.
+fn simulate_static(name: &str, libs: &[&str]) -> PathBuf {
+    let exe = work_dir().join(name);
     run_ok(
         Command::new(cc())
             .args(C_FLAGS)
@@ -929,10 +928,17 @@ fn simulate_links_against_the_static_library() {
             .arg(root().join("examples/c/simulate.c"))
             .arg(lib_dir().join("libfmsched.a"))
             .arg("-Wl,--gc-sections")
-            .args(static_libs())
+            .args(libs)
             .arg("-o")
             .arg(&exe),
     );
+    exe
+}
+
+#[test]
+fn simulate_links_against_the_static_library() {
+    let dynamic = build("examples/c/simulate.c", "simulate_dyn");
+    let exe = simulate_static("simulate_static", &static_libs());
     let a = run_ok(Command::new(&exe).arg(case_study()).arg("2"));
     let b = run_ok(Command::new(&dynamic).arg(case_study()).arg("2"));
     assert_eq!(a, b);
@@ -941,18 +947,7 @@ fn simulate_links_against_the_static_library() {
     // compiler driver adds libgcc_s) `-lpthread -ldl -lm` is all a gateway
     // needs, with or without the training stack (docs/c-abi.md).
     if glibc_at_least(2, 34) {
-        let minimal = work_dir().join("simulate_static_minimal");
-        run_ok(
-            Command::new(cc())
-                .args(C_FLAGS)
-                .arg(format!("-I{}", root().join("include").display()))
-                .arg(root().join("examples/c/simulate.c"))
-                .arg(lib_dir().join("libfmsched.a"))
-                .arg("-Wl,--gc-sections")
-                .args(["-lpthread", "-ldl", "-lm"])
-                .arg("-o")
-                .arg(&minimal),
-        );
+        let minimal = simulate_static("simulate_static_minimal", &["-lpthread", "-ldl", "-lm"]);
         assert_eq!(run_ok(Command::new(&minimal).arg(case_study()).arg("2")), b);
     }
 }
