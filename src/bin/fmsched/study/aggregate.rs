@@ -276,14 +276,10 @@ fn curves(st: &Study, dir: &Path) -> Result<(String, String, Vec<String>)> {
             md,
             "\n## {line}\n\n| policy | seeds | episodes | final reward | episodes to stable reward | per seed | final validation | episodes to stable validation | per seed |\n|---|---|---|---|---|---|---|---|---|"
         );
-        let mut bands = Vec::new();
-        for (lab, runs) in series {
-            let stable: Vec<Option<usize>> = runs.iter().map(|r| stable_of(r, s)).collect();
-            let st_stat = Stat::of(stable.iter().flatten().map(|&e| e as f64));
-            let fin = Stat::of(runs.iter().map(|r| final_level(r, s.window)));
-            let per_seed: Vec<String> = runs
-                .iter()
-                .zip(&stable)
+        // `s0:12 s1:-`: each seed's stable episode, `-` where it has none.
+        let by_seed = |runs: &[&RunResult], es: &[Option<usize>]| -> Vec<String> {
+            runs.iter()
+                .zip(es)
                 .map(|(r, e)| {
                     format!(
                         "s{}:{}",
@@ -291,7 +287,14 @@ fn curves(st: &Study, dir: &Path) -> Result<(String, String, Vec<String>)> {
                         e.map_or("-".to_string(), |e| e.to_string())
                     )
                 })
-                .collect();
+                .collect()
+        };
+        let mut bands = Vec::new();
+        for (lab, runs) in series {
+            let stable: Vec<Option<usize>> = runs.iter().map(|r| stable_of(r, s)).collect();
+            let st_stat = Stat::of(stable.iter().flatten().map(|&e| e as f64));
+            let fin = Stat::of(runs.iter().map(|r| final_level(r, s.window)));
+            let per_seed = by_seed(runs, &stable);
             let episodes = runs.iter().map(|r| r.curve.len()).max().unwrap_or(0);
             let vals: Vec<Vec<(usize, f64)>> = runs
                 .iter()
@@ -308,17 +311,7 @@ fn curves(st: &Study, dir: &Path) -> Result<(String, String, Vec<String>)> {
                 .collect();
             let vs_stat = Stat::of(vstable.iter().flatten().map(|&e| e as f64));
             let vfin = Stat::of(vals.iter().filter_map(|v| v.last().map(|x| x.1)));
-            let vper_seed: Vec<String> = runs
-                .iter()
-                .zip(&vstable)
-                .map(|(r, e)| {
-                    format!(
-                        "s{}:{}",
-                        r.seed.unwrap_or(0),
-                        e.map_or("-".to_string(), |e| e.to_string())
-                    )
-                })
-                .collect();
+            let vper_seed = by_seed(runs, &vstable);
             let opt = |st: &Stat, d: usize| {
                 if st.n > 0 {
                     pm(st, d)
