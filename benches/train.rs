@@ -3,7 +3,9 @@
 //! 10-machine, 6-robot random line (one update = critic and actor steps of every agent and the soft
 //! updates of their targets, on one minibatch), and the critics' step alone
 //! (forward, backward, Adam) on the case study, to set beside
-//! `benches/critic_step_numpy.py`.
+//! `benches/critic_step_numpy.py`. `modified-maddpg-shared-critic` is
+//! modified MADDPG with one critic for every robot
+//! (`HyperParams::shared_critic`).
 //! Run: `cargo bench --bench train`.
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
@@ -36,12 +38,24 @@ fn updates(c: &mut Criterion) {
         let mut g = c.benchmark_group(group);
         g.throughput(Throughput::Elements(1));
         g.sample_size(samples);
-        for algo in Algo::ALL {
+        let shared = HyperParams {
+            shared_critic: true,
+            ..h.clone()
+        };
+        let runs = Algo::ALL
+            .iter()
+            .map(|&a| (a, a.name().to_string(), &h))
+            .chain([(
+                Algo::ModifiedMaddpg,
+                "modified-maddpg-shared-critic".to_string(),
+                &shared,
+            )]);
+        for (algo, name, hp) in runs {
             // Set up only when the benchmark runs (a filter may skip it).
             let mut b = None;
-            g.bench_function(algo.name(), |bench| {
+            g.bench_function(name, |bench| {
                 let b = b.get_or_insert_with(|| {
-                    UpdateBench::new(&line, algo, ObsLayout::Team, &h).expect("bench setup")
+                    UpdateBench::new(&line, algo, ObsLayout::Team, hp).expect("bench setup")
                 });
                 bench.iter(|| b.update().expect("update"))
             });

@@ -1134,6 +1134,7 @@ fn train_help_shows_the_library_defaults() {
         ("--reward-rate-s", h.reward_rate_s.to_string()),
         ("--shaping", h.shaping.to_string()),
         ("--allow-idle", (!h.no_idle).to_string()),
+        ("--shared-critic", h.shared_critic.to_string()),
         ("--grad-clip", h.grad_clip.to_string()),
         ("--actor-reg", h.actor_reg.to_string()),
         ("--checkpoint-every", h.checkpoint_every.to_string()),

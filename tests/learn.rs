@@ -187,6 +187,50 @@ fn resume_ends_where_an_uninterrupted_run_does() {
     }
 }
 
+/// A run with one critic for both robots resumes to the bytes of an
+/// uninterrupted one, is not the per-robot critics' run (which may not
+/// resume it), and the algorithms without per-robot critics refuse it.
+#[test]
+fn a_shared_critic_run_resumes_and_is_a_run_of_its_own() {
+    let line = tiny(2, 2, "");
+    // The last policy (not the best validated, which may come from before
+    // the first update), so that the two kinds of critic show.
+    let last = |shared_critic, episodes| {
+        let mut o = opts(Algo::ModifiedMaddpg, episodes, 9);
+        o.hyper.shared_critic = shared_critic;
+        o.hyper.select_every = 0;
+        o
+    };
+    let shared = |episodes| last(true, episodes);
+    let (straight, split) = (dir("shared-straight"), dir("shared-split"));
+    run(&line, &shared(4), &straight);
+    run(&line, &shared(2), &split);
+    let mut o = shared(4);
+    o.resume = true;
+    assert_eq!(run(&line, &o, &split).episodes_done, 4);
+    assert_eq!(policy_bytes(&straight), policy_bytes(&split));
+    let per = dir("shared-per");
+    run(&line, &last(false, 4), &per);
+    assert_ne!(policy_bytes(&per), policy_bytes(&straight));
+    let mut p = last(false, 6);
+    p.resume = true;
+    let e = train(&line, &p, &split, &mut |_| true)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("shared_critic"), "{e}");
+    for algo in [Algo::Ddpg, Algo::Dqn] {
+        let mut d = opts(algo, 1, 9);
+        d.hyper.shared_critic = true;
+        let e = train(&line, &d, &dir("shared-other"), &mut |_| true)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("shared_critic") && e.contains(algo.name()),
+            "{e}"
+        );
+    }
+}
+
 #[test]
 fn cancelling_saves_the_files_first() {
     let line = tiny(1, 2, "");

@@ -122,6 +122,15 @@ pub struct HyperParams {
     /// First validation seed. Training episodes draw their seeds from
     /// SplitMix64 and never meet this range.
     pub select_seed: u64,
+    /// (Modified) MADDPG: one centralised critic for every robot instead of
+    /// one per robot. The reward is the line's, shared by all robots, so
+    /// every robot's critic learns the same value `Q(x, d, a_1..a_K)`; one
+    /// network learns it once, and each robot's actor takes its gradient
+    /// through its own action slot of it. The critics' cost of an update
+    /// then no longer grows with the number of robots
+    /// (`docs/learning.md`, "Shared critic"). Off by default (the paper has
+    /// a critic per robot); other algorithms refuse it.
+    pub shared_critic: bool,
 }
 
 impl Default for HyperParams {
@@ -157,12 +166,13 @@ impl Default for HyperParams {
             select_seed: 500_000,
             wait_hold: 0.0,
             n_step: 1,
+            shared_critic: false,
         }
     }
 }
 
 /// Every key [`HyperParams::set`] accepts.
-pub const KEYS: [&str; 30] = [
+pub const KEYS: [&str; 31] = [
     "hidden",
     "demand_hidden",
     "gamma",
@@ -193,6 +203,7 @@ pub const KEYS: [&str; 30] = [
     "select_seed",
     "wait_hold",
     "n_step",
+    "shared_critic",
 ];
 
 fn bad(name: &str, message: impl Into<String>) -> Error {
@@ -259,6 +270,11 @@ impl HyperParams {
             "reward_rate_s" => self.reward_rate_s = as_f64(label, v)?,
             "no_idle" => {
                 self.no_idle = v
+                    .as_bool()
+                    .ok_or_else(|| bad(label, format!("expected true or false, found {v}")))?
+            }
+            "shared_critic" => {
+                self.shared_critic = v
                     .as_bool()
                     .ok_or_else(|| bad(label, format!("expected true or false, found {v}")))?
             }

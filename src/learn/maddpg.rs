@@ -33,12 +33,13 @@ use super::hyper::HyperParams;
 use super::nets::actor::{actor_loss_grads, ActorBatch, ActorTerms};
 use super::nets::{
     draw_critic, draw_mlp, gumbel_one, hard_update, soft_update, Adam, CResult, CriticDraw, Draw,
-    Grad, SCritic, SMlp,
+    Grad, SCritic, SLin, SMlp,
 };
 use super::replay::Batch;
 use candle_core::{Device, Tensor, Var};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use std::borrow::Cow;
 use std::sync::OnceLock;
 
 /// The most groups the agents are split into (see the module's docs).
@@ -123,16 +124,161 @@ fn masked_gumbel(masks: &[Vec<f32>], n: usize, a: usize, rng: &mut ChaCha8Rng) -
     out
 }
 
-/// Agents `k0 .. k0 + c`: their stacked actors and critics and optimizers.
+/// Stacked critics (one per agent of a group, or the one shared critic),
+/// their targets and their optimizer.
+struct Critics {
+    net: SCritic,
+    target: SCritic,
+    opt: Adam,
+}
+
+impl Critics {
+    fn new(
+        tag: &str,
+        draws: &[CriticDraw],
+        n_x: usize,
+        dims: Dims,
+        h: &HyperParams,
+    ) -> CResult<Critics> {
+        let net = SCritic::from_draws(draws, n_x, dims.k, dims.a)?;
+        let opt = Adam::new(
+            &format!("critics{tag}"),
+            net.opt_parts(),
+            draws.len(),
+            h.critic_lr,
+            h.grad_clip,
+        );
+        Ok(Critics {
+            target: net.deep_clone()?,
+            net,
+            opt,
+        })
+    }
+
+    /// The critics' step towards the targets of the robots' next actions
+    /// `next_acts` (every robot's); returns the sum of their losses. With
+    /// `pool` the target values and the forward pass run on its two
+    /// threads (the same values either way).
+    fn step(
+        &mut self,
+        b: &Batch,
+        inp: &Inputs,
+        next_acts: &[Vec<usize>],
+        scale: f32,
+        pool: Option<&rayon::ThreadPool>,
+    ) -> CResult<f32> {
+        let n = b.n;
+        let c = self.net.first.c;
+        let target = || self.target.values(&inp.nx, &inp.nd, next_acts);
+        let online = || -> CResult<_> {
+            let z = self.net.first.pre(&inp.x, &b.act, |_, _| false)?;
+            Ok((z, self.net.demand_pre(&inp.d)?))
+        };
+        let (q_next, zs) = match pool {
+            Some(p) => p.join(target, online),
+            None => (target(), online()),
+        };
+        let (q_next, (z, zd)) = (q_next?, zs?);
+        let y: Vec<f32> = (0..c * n)
+            .map(|i| {
+                let r = i % n;
+                b.reward[r] * scale + q_next[i] * b.discount[r]
+            })
+            .collect();
+        let first = &self.net.first;
+        let (loss, gz, gzd, rest) = self.net.sq_error_grads(&z, zd.as_deref(), &y, n)?;
+        let (gw1, gb1) = first.grad(&inp.x, &b.act, |_, _| false, &gz)?;
+        let gd = match (&self.net.demand, &gzd) {
+            (Some(dl), Some(g)) => Some(dl.grad(&inp.d, &[], |_, _| true, g)?),
+            _ => None,
+        };
+        let mut gs = vec![Grad::S(&gw1), Grad::S(&gb1)];
+        if let Some((w, b)) = &gd {
+            gs.push(Grad::S(w));
+            gs.push(Grad::S(b));
+        }
+        for (w, b) in &rest {
+            gs.push(Grad::S(w));
+            gs.push(Grad::S(b));
+        }
+        self.opt.step(&gs)?;
+        Ok(loss)
+    }
+
+    /// The first layers' share of the actors' step for agents `k0 .. k0 +
+    /// c`, each through its own critic (critic `k` of these stacks).
+    fn own_view(&self, b: &Batch, inp: &Inputs, k0: usize) -> CResult<CriticView<'_>> {
+        let first = &self.net.first;
+        Ok(CriticView {
+            zc: first.pre(&inp.x, &b.act, |j, k| j == k0 + k)?,
+            soft_rows: first.soft_rows(|k| vec![k0 + k])?,
+            zd: self.net.demand_pre(&inp.d)?,
+            rest: Cow::Borrowed(&self.net.rest),
+        })
+    }
+
+    /// The same for agents `k0 .. k0 + c` all through this one shared
+    /// critic: `base` is its first layer without any action, `zd` its
+    /// demand layer's pre-activations (both `[1, n, _]`).
+    fn shared_view(
+        &self,
+        b: &Batch,
+        base: &[f32],
+        zd: Option<&[f32]>,
+        k0: usize,
+        c: usize,
+    ) -> CResult<CriticView<'static>> {
+        let first = &self.net.first;
+        let slots: Vec<usize> = (k0..k0 + c).collect();
+        Ok(CriticView {
+            zc: first.pre_leaving_out(base, &b.act, &slots)?,
+            soft_rows: first.slot_rows(&slots)?,
+            zd: zd.map(|v| v.repeat(c)),
+            rest: Cow::Owned(
+                self.net
+                    .rest
+                    .iter()
+                    .map(|l| l.repeat(c))
+                    .collect::<CResult<_>>()?,
+            ),
+        })
+    }
+
+    fn soft_update(&self, tau: f64) -> CResult<()> {
+        soft_update(&self.net.params("c"), &self.target.params("c"), tau)
+    }
+
+    fn sync(&self) -> CResult<()> {
+        hard_update(&self.net.params("c"), &self.target.params("c"))
+    }
+
+    /// `{prefix}.critic..` and `{prefix}.target_critic..`.
+    fn params(&self, prefix: &str) -> Vec<(String, Var)> {
+        let mut out = self.net.params(&format!("{prefix}.critic"));
+        out.extend(self.target.params(&format!("{prefix}.target_critic")));
+        out
+    }
+}
+
+/// What the actors' step of `c` agents takes from their critics (with the
+/// critics' weights as constants): see `nets::actor::ActorBatch`.
+struct CriticView<'a> {
+    zc: Vec<f32>,
+    soft_rows: Tensor,
+    zd: Option<Vec<f32>>,
+    /// The critics' later layers, stacked per agent.
+    rest: Cow<'a, [SLin]>,
+}
+
+/// Agents `k0 .. k0 + c`: their stacked actors and optimizer, and their
+/// critics unless the robots share one critic.
 struct Group {
     k0: usize,
     c: usize,
     actors: SMlp,
     target_actors: SMlp,
-    critics: SCritic,
-    target_critics: SCritic,
     actor_opt: Adam,
-    critic_opt: Adam,
+    critics: Option<Critics>,
 }
 
 /// The agents of (modified) MADDPG.
@@ -141,6 +287,9 @@ pub(crate) struct Maddpg {
     modified: bool,
     h: HyperParams,
     groups: Vec<Group>,
+    /// The one critic of every robot (`HyperParams::shared_critic`); the
+    /// groups then have none.
+    shared_critic: Option<Critics>,
     /// The threads the groups run on (none: in turn on the caller's); the
     /// results are the same either way.
     pool: Option<rayon::ThreadPool>,
@@ -159,18 +308,19 @@ pub(crate) struct Inputs {
 }
 
 impl Group {
+    /// The group's actors, and its critics from `critic_draws` (none for
+    /// a shared critic).
     #[allow(clippy::too_many_arguments)]
     fn new(
         tag: &str,
         k0: usize,
         actor_draws: &[Vec<Draw>],
-        critic_draws: &[CriticDraw],
+        critic_draws: Option<&[CriticDraw]>,
         n_x: usize,
         dims: Dims,
         h: &HyperParams,
     ) -> CResult<Group> {
         let actors = SMlp::from_draws(actor_draws)?;
-        let critics = SCritic::from_draws(critic_draws, n_x, dims.k, dims.a)?;
         let c = actor_draws.len();
         let actor_opt = Adam::new(
             &format!("actors{tag}"),
@@ -179,22 +329,16 @@ impl Group {
             h.actor_lr,
             h.grad_clip,
         );
-        let critic_opt = Adam::new(
-            &format!("critics{tag}"),
-            critics.opt_parts(),
-            c,
-            h.critic_lr,
-            h.grad_clip,
-        );
+        let critics = critic_draws
+            .map(|d| Critics::new(tag, d, n_x, dims, h))
+            .transpose()?;
         Ok(Group {
             k0,
             c,
             target_actors: actors.deep_clone()?,
-            target_critics: critics.deep_clone()?,
             actors,
-            critics,
             actor_opt,
-            critic_opt,
+            critics,
         })
     }
 
@@ -211,58 +355,28 @@ impl Group {
         argmax3(&l, self.mine(&b.next_mask), b.n, dm.a)
     }
 
-    /// The group's critics' step; returns the sum of their losses.
-    fn critic_step(
-        &mut self,
-        b: &Batch,
-        inp: &Inputs,
-        next_acts: &[Vec<usize>],
-        scale: f32,
-    ) -> CResult<f32> {
-        let n = b.n;
-        let q_next = self.target_critics.values(&inp.nx, &inp.nd, next_acts)?;
-        let y: Vec<f32> = (0..self.c * n)
-            .map(|i| {
-                let r = i % n;
-                b.reward[r] * scale + q_next[i] * b.discount[r]
-            })
-            .collect();
-        let first = &self.critics.first;
-        let z = first.pre(&inp.x, &b.act, |_, _| false)?;
-        let zd = self.critics.demand_pre(&inp.d)?;
-        let (loss, gz, gzd, rest) = self.critics.sq_error_grads(&z, zd.as_deref(), &y, n)?;
-        let (gw1, gb1) = first.grad(&inp.x, &b.act, |_, _| false, &gz)?;
-        let gd = match (&self.critics.demand, &gzd) {
-            (Some(dl), Some(g)) => Some(dl.grad(&inp.d, &[], |_, _| true, g)?),
-            _ => None,
-        };
-        let mut gs = vec![Grad::S(&gw1), Grad::S(&gb1)];
-        if let Some((w, b)) = &gd {
-            gs.push(Grad::S(w));
-            gs.push(Grad::S(b));
+    /// The group's own critics (present unless the critic is shared).
+    fn own_critics(&mut self) -> CResult<&mut Critics> {
+        match self.critics.as_mut() {
+            Some(c) => Ok(c),
+            None => candle_core::bail!("the group has no critics of its own"),
         }
-        for (w, b) in &rest {
-            gs.push(Grad::S(w));
-            gs.push(Grad::S(b));
-        }
-        self.critic_opt.step(&gs)?;
-        Ok(loss)
     }
 
-    /// The group's actors' step through their (updated) critics, with the
-    /// Gumbel noise `noise` (`[c, n, a]`); returns the sum of their losses.
+    /// The group's actors' loss through their (updated) critics as `view`
+    /// gives them, with the Gumbel noise `noise` (`[c, n, a]`), and its
+    /// gradients (see [`Group::step_actors`]): the sum of their losses.
     /// Forward and backward by hand (see `nets::actor`).
-    fn actor_step(
-        &mut self,
+    #[allow(clippy::type_complexity)]
+    fn actor_grads(
+        &self,
         b: &Batch,
-        inp: &Inputs,
+        view: CriticView<'_>,
         noise: &[f32],
         dm: Dims,
         h: &HyperParams,
-    ) -> CResult<f32> {
+    ) -> CResult<(f32, Vec<(Vec<f32>, Vec<f32>)>)> {
         let n = b.n;
-        let k0 = self.k0;
-        let first = &self.critics.first;
         // Critic k sees robot k's relaxed action and the others' stored ones.
         let batch = ActorBatch {
             obs: &stack3(self.mine(&b.obs), n, dm.o)?,
@@ -270,9 +384,9 @@ impl Group {
             acts: self.mine(&b.act),
             demos: self.mine(&b.demo),
             noise,
-            zc: first.pre(&inp.x, &b.act, |j, k| j == k0 + k)?,
-            soft_rows: first.soft_rows(|k| vec![k0 + k])?,
-            zd: self.critics.demand_pre(&inp.d)?,
+            zc: view.zc,
+            soft_rows: view.soft_rows,
+            zd: view.zd,
         };
         let terms = ActorTerms {
             temp: h.gumbel_temp as f32,
@@ -281,18 +395,23 @@ impl Group {
             actor_reg: h.actor_reg,
             reg_div: (n * dm.a) as f64,
         };
-        let (loss, grads) = actor_loss_grads(&self.actors, &self.critics, &batch, terms)?;
+        actor_loss_grads(&self.actors, &view.rest, &batch, terms)
+    }
+
+    /// The actors' optimizer step on the gradients of
+    /// [`Group::actor_grads`].
+    fn step_actors(&mut self, grads: &[(Vec<f32>, Vec<f32>)]) -> CResult<()> {
         let gs: Vec<Grad> = grads
             .iter()
             .flat_map(|(w, b)| [Grad::S(w), Grad::S(b)])
             .collect();
         self.actor_opt.step(&gs)?;
-        Ok(loss)
+        Ok(())
     }
 
-    /// The autograd form of [`Group::actor_step`]'s loss (the reference its
-    /// tests compare against): the loss and the gradients `(w, b)` of every
-    /// actor layer.
+    /// The autograd form of [`Group::actor_step`]'s loss through the
+    /// group's own critics (the reference its tests compare against): the
+    /// loss and the gradients `(w, b)` of every actor layer.
     #[cfg(test)]
     #[allow(clippy::type_complexity)]
     fn actor_loss_autograd(
@@ -307,12 +426,13 @@ impl Group {
         use super::nets::{st_gumbel_softmax_with, values};
         let n = b.n;
         let k0 = self.k0;
+        let critics = &self.critics.as_ref().expect("own critics").net;
         let obs = stack3(self.mine(&b.obs), n, dm.o)?;
         let logits = self.actors.forward(&obs, false)?;
         let masks = self.mine(&b.mask);
         let mneg = mask_neg3(masks, n, dm.a)?;
         let ak = st_gumbel_softmax_with(&logits, &mneg, h.gumbel_temp, noise.to_vec())?;
-        let first = &self.critics.first;
+        let first = &critics.first;
         let zc = Tensor::from_vec(
             first.pre(&inp.x, &b.act, |j, k| j == k0 + k)?,
             (self.c, n, first.h),
@@ -320,11 +440,11 @@ impl Group {
         )?;
         let soft = first.soft_rows(|k| vec![k0 + k])?;
         let z = zc.add(&ak.matmul(&soft)?)?;
-        let zd = match (&self.critics.demand, self.critics.demand_pre(&inp.d)?) {
+        let zd = match (&critics.demand, critics.demand_pre(&inp.d)?) {
             (Some(dl), Some(v)) => Some(Tensor::from_vec(v, (dl.c, n, dl.h), &Device::Cpu)?),
             _ => None,
         };
-        let qa = self.critics.forward_from(&z, zd.as_ref(), true)?;
+        let qa = critics.forward_from(&z, zd.as_ref(), true)?;
         let mut loss = q_terms(&qa, imitating(h))?;
         if let Some(t) = policy_terms(
             &logits,
@@ -352,17 +472,18 @@ impl Group {
         Ok((scalar(&loss)?, out))
     }
 
+    /// The soft update of the actors' targets, and of the critics' if the
+    /// group has its own.
     fn soft_update(&self, tau: f64) -> CResult<()> {
         soft_update(
             &self.actors.params("a"),
             &self.target_actors.params("a"),
             tau,
         )?;
-        soft_update(
-            &self.critics.params("c"),
-            &self.target_critics.params("c"),
-            tau,
-        )
+        match &self.critics {
+            Some(c) => c.soft_update(tau),
+            None => Ok(()),
+        }
     }
 }
 
@@ -390,6 +511,13 @@ impl Maddpg {
             critic_draws.push(draw_critic(n_xa, n_d, &h.hidden, h.demand_hidden, rng));
         }
         let ranges = group_ranges(dims.k);
+        // A shared critic is the first robot's critic draw (the others are
+        // drawn all the same, so the actors start as without sharing).
+        let shared_critic = if h.shared_critic {
+            Some(Critics::new(".shared", &critic_draws[..1], n_x, dims, h)?)
+        } else {
+            None
+        };
         let groups = ranges
             .iter()
             .enumerate()
@@ -403,7 +531,7 @@ impl Maddpg {
                     &tag,
                     k0,
                     &actor_draws[k0..k0 + c],
-                    &critic_draws[k0..k0 + c],
+                    (!h.shared_critic).then(|| &critic_draws[k0..k0 + c]),
                     n_x,
                     dims,
                     h,
@@ -416,6 +544,7 @@ impl Maddpg {
             modified,
             h: h.clone(),
             groups,
+            shared_critic,
             pool: if groups_len > 1 { group_pool() } else { None },
             shared,
             own,
@@ -523,25 +652,55 @@ impl Learner for Maddpg {
         // whatever runs it).
         let seeds: Vec<(usize, u64)> = self.groups.iter().map(|g| (g.k0, rng.random())).collect();
         let (h, scale) = (&self.h, self.h.reward_scale as f32);
-        let first = |g: &Group| g.target_actions(b, dm);
-        let losses = each_group2(&mut self.groups, self.pool.as_ref(), first, |g, acts| {
-            let next_acts: Vec<Vec<usize>> = acts.iter().flatten().cloned().collect();
-            let critic = g.critic_step(b, &inp, &next_acts, scale)?;
+        let noise_of = |g: &Group| {
             let seed = seeds.iter().find(|s| s.0 == g.k0).map_or(0, |s| s.1);
-            let noise = masked_gumbel(
+            masked_gumbel(
                 g.mine(&b.mask),
                 b.n,
                 dm.a,
                 &mut ChaCha8Rng::seed_from_u64(seed),
-            );
-            let actor = g.actor_step(b, &inp, &noise, dm, h)?;
-            g.soft_update(h.tau)?;
-            Ok((critic, actor))
-        })?;
+            )
+        };
+        let first = |g: &Group| g.target_actions(b, dm);
         let k = dm.k as f32;
+        let Some(shared) = self.shared_critic.as_mut() else {
+            // Every group steps its own critics, then its actors.
+            let losses = each_group2(&mut self.groups, self.pool.as_ref(), first, |g, acts| {
+                let next_acts: Vec<Vec<usize>> = acts.iter().flatten().cloned().collect();
+                let critic = g.own_critics()?.step(b, &inp, &next_acts, scale, None)?;
+                let noise = noise_of(g);
+                let critics = g.critics.as_ref().expect("own critics");
+                let view = critics.own_view(b, &inp, g.k0)?;
+                let (actor, grads) = g.actor_grads(b, view, &noise, dm, h)?;
+                g.step_actors(&grads)?;
+                g.soft_update(h.tau)?;
+                Ok((critic, actor))
+            })?;
+            return Ok(Losses {
+                critic: losses.iter().map(|l| l.0).sum::<f32>() / k,
+                actor: losses.iter().map(|l| l.1).sum::<f32>() / k,
+            });
+        };
+        // The shared critic steps once on every robot's next actions; then
+        // every group's actors step through it.
+        let acts = each_group(&mut self.groups, self.pool.as_ref(), |g| first(g))?;
+        let next_acts: Vec<Vec<usize>> = acts.into_iter().flatten().collect();
+        let critic = shared.step(b, &inp, &next_acts, scale, self.pool.as_ref())?;
+        let base = shared.net.first.pre(&inp.x, &[], |_, _| true)?;
+        let zd = shared.net.demand_pre(&inp.d)?;
+        let shared = &*shared;
+        let actor = each_group(&mut self.groups, self.pool.as_ref(), |g| {
+            let view = shared.shared_view(b, &base, zd.as_deref(), g.k0, g.c)?;
+            let noise = noise_of(g);
+            let (loss, grads) = g.actor_grads(b, view, &noise, dm, h)?;
+            g.step_actors(&grads)?;
+            g.soft_update(h.tau)?;
+            Ok(loss)
+        })?;
+        shared.soft_update(h.tau)?;
         Ok(Losses {
-            critic: losses.iter().map(|l| l.0).sum::<f32>() / k,
-            actor: losses.iter().map(|l| l.1).sum::<f32>() / k,
+            critic,
+            actor: actor.iter().sum::<f32>() / k,
         })
     }
 
@@ -549,9 +708,14 @@ impl Learner for Maddpg {
         let inp = self.inputs(b)?;
         let (dm, scale) = (self.dims, self.h.reward_scale as f32);
         let first = |g: &Group| g.target_actions(b, dm);
+        if let Some(shared) = self.shared_critic.as_mut() {
+            let acts = each_group(&mut self.groups, self.pool.as_ref(), |g| first(g))?;
+            let next_acts: Vec<Vec<usize>> = acts.into_iter().flatten().collect();
+            return shared.step(b, &inp, &next_acts, scale, self.pool.as_ref());
+        }
         let losses = each_group2(&mut self.groups, self.pool.as_ref(), first, |g, acts| {
             let next_acts: Vec<Vec<usize>> = acts.iter().flatten().cloned().collect();
-            g.critic_step(b, &inp, &next_acts, scale)
+            g.own_critics()?.step(b, &inp, &next_acts, scale, None)
         })?;
         Ok(losses.iter().sum::<f32>() / self.dims.k as f32)
     }
@@ -586,38 +750,61 @@ impl Learner for Maddpg {
             let p = self.stack_prefix(i);
             out.extend(g.actors.params(&format!("{p}.actor")));
             out.extend(g.target_actors.params(&format!("{p}.target_actor")));
-            out.extend(g.critics.params(&format!("{p}.critic")));
-            out.extend(g.target_critics.params(&format!("{p}.target_critic")));
+            if let Some(c) = &g.critics {
+                out.extend(c.params(&p));
+            }
+        }
+        if let Some(c) = &self.shared_critic {
+            out.extend(c.params("shared"));
         }
         out
     }
 
     fn optimizers(&self) -> Vec<&Adam> {
-        self.groups
-            .iter()
-            .flat_map(|g| [&g.actor_opt, &g.critic_opt])
-            .collect()
+        let mut out = Vec::new();
+        for g in &self.groups {
+            out.push(&g.actor_opt);
+            if let Some(c) = &g.critics {
+                out.push(&c.opt);
+            }
+        }
+        if let Some(c) = &self.shared_critic {
+            out.push(&c.opt);
+        }
+        out
     }
 
     fn optimizers_mut(&mut self) -> Vec<&mut Adam> {
-        self.groups
-            .iter_mut()
-            .flat_map(|g| [&mut g.actor_opt, &mut g.critic_opt])
-            .collect()
+        let mut out = Vec::new();
+        for g in &mut self.groups {
+            out.push(&mut g.actor_opt);
+            if let Some(c) = &mut g.critics {
+                out.push(&mut c.opt);
+            }
+        }
+        if let Some(c) = &mut self.shared_critic {
+            out.push(&mut c.opt);
+        }
+        out
     }
 
     fn sync_targets(&mut self) -> CResult<()> {
         for g in &self.groups {
             hard_update(&g.actors.params("a"), &g.target_actors.params("a"))?;
-            hard_update(&g.critics.params("c"), &g.target_critics.params("c"))?;
+            if let Some(c) = &g.critics {
+                c.sync()?;
+            }
         }
-        Ok(())
+        match &self.shared_critic {
+            Some(c) => c.sync(),
+            None => Ok(()),
+        }
     }
 }
 
 #[cfg(test)]
 mod tests {
-    use super::super::nets::{gumbel, values};
+    use super::super::nets::{gumbel, set_values, values};
     use super::super::replay::{Layout, Replay};
     use super::*;
     use rand::{Rng, SeedableRng};
@@ -685,12 +872,13 @@ mod tests {
             s: 6,
             d: 2,
         };
-        let h = HyperParams {
-            hidden: vec![16, 16],
-            demand_hidden: 8,
-            ..HyperParams::default()
-        };
-        for modified in [true, false] {
+        for (modified, shared_critic) in [(true, false), (false, false), (true, true)] {
+            let h = HyperParams {
+                hidden: vec![16, 16],
+                demand_hidden: 8,
+                shared_critic,
+                ..HyperParams::default()
+            };
             let mut data = ChaCha8Rng::seed_from_u64(9);
             let batches: Vec<Batch> = (0..3).map(|_| random_batch(dims, 32, &mut data)).collect();
             let run = |parallel: bool| {
@@ -731,13 +919,22 @@ mod tests {
             };
             let (before, threaded, r1) = run(true);
             let (_, in_turn, r2) = run(false);
-            assert_eq!(threaded, in_turn, "modified = {modified}");
+            assert_eq!(
+                threaded, in_turn,
+                "modified = {modified}, shared {shared_critic}"
+            );
             assert_eq!(r1, r2, "the update draws the same noise");
+            let mut critics = 0;
             for ((name, a), b) in threaded.iter().zip(&before) {
                 if name.contains(".actor.") || name.contains(".critic.") {
                     assert_ne!(a, b, "{name} did not move");
                 }
+                critics += usize::from(name.contains(".critic."));
             }
+            // The first layer, the demand layer if any, two later layers: w and b each.
+            let per = 2 * (3 + usize::from(modified));
+            let want = if shared_critic { per } else { per * GROUPS };
+            assert_eq!(critics, want, "critic tensors");
         }
     }
 
@@ -775,7 +972,8 @@ mod tests {
             let per = b.n * dims.a;
             for g in &m.groups {
                 let nz = &noise[g.k0 * per..(g.k0 + g.c) * per];
-                let first = &g.critics.first;
+                let critics = &g.critics.as_ref().unwrap().net;
+                let first = &critics.first;
                 let batch = ActorBatch {
                     obs: &stack3(g.mine(&b.obs), b.n, dims.o).unwrap(),
                     masks: g.mine(&b.mask),
@@ -784,7 +982,7 @@ mod tests {
                     noise: nz,
                     zc: first.pre(&inp.x, &b.act, |j, k| j == g.k0 + k).unwrap(),
                     soft_rows: first.soft_rows(|k| vec![g.k0 + k]).unwrap(),
-                    zd: g.critics.demand_pre(&inp.d).unwrap(),
+                    zd: critics.demand_pre(&inp.d).unwrap(),
                 };
                 let terms = ActorTerms {
                     temp: h.gumbel_temp as f32,
@@ -793,7 +991,8 @@ mod tests {
                     actor_reg: h.actor_reg,
                     reg_div: (b.n * dims.a) as f64,
                 };
-                let (loss, grads) = actor_loss_grads(&g.actors, &g.critics, &batch, terms).unwrap();
+                let (loss, grads) =
+                    actor_loss_grads(&g.actors, &critics.rest, &batch, terms).unwrap();
                 let (want_loss, want) = g.actor_loss_autograd(&b, &inp, nz, dims, &h).unwrap();
                 assert!(
                     (loss - want_loss).abs() <= 1e-4 * want_loss.abs().max(1.0),
@@ -812,5 +1011,132 @@ mod tests {
                 assert!(moved > 100, "the gradient is mostly zero: {moved}");
             }
         }
+    }
+
+    /// Every critic of a group set to one network: copies of `one`'s
+    /// variables (a shared critic, `c == 1`) in the group's stacked layout.
+    fn set_critics_to(dst: &SCritic, c: usize, one: &SCritic) {
+        let wide = |d: &super::super::nets::Wide, o: &super::super::nets::Wide| {
+            let (w, b) = (values(&o.w).unwrap(), values(&o.b).unwrap());
+            let h = o.h;
+            let rows = w.len() / h;
+            let mut dw = Vec::with_capacity(rows * c * h);
+            for r in 0..rows {
+                for _ in 0..c {
+                    dw.extend_from_slice(&w[r * h..(r + 1) * h]);
+                }
+            }
+            set_values(&d.w, dw).unwrap();
+            set_values(&d.b, b.repeat(c)).unwrap();
+        };
+        wide(&dst.first, &one.first);
+        if let (Some(d), Some(o)) = (&dst.demand, &one.demand) {
+            wide(d, o);
+        }
+        for (d, o) in dst.rest.iter().zip(&one.rest) {
+            set_values(&d.w, values(&o.w).unwrap().repeat(c)).unwrap();
+            set_values(&d.b, values(&o.b).unwrap().repeat(c)).unwrap();
+        }
+    }
+
+    /// The shared critic is the paper's critic per robot when every
+    /// robot's critic is the same network: started from one critic copied
+    /// to every robot, an update moves every actor and every critic the
+    /// same way in both (to rounding), with and without the demand layer.
+    #[test]
+    fn a_shared_critic_updates_as_identical_critics_per_robot_do() {
+        let dims = Dims {
+            k: 3,
+            o: 7,
+            a: 5,
+            s: 6,
+            d: 2,
+        };
+        for modified in [true, false] {
+            let h = |shared_critic| HyperParams {
+                hidden: vec![16, 12],
+                demand_hidden: 8,
+                shared_critic,
+                ..HyperParams::default()
+            };
+            let mut data = ChaCha8Rng::seed_from_u64(31);
+            let batches: Vec<Batch> = (0..3).map(|_| random_batch(dims, 40, &mut data)).collect();
+            let new = |shared| {
+                Maddpg::new(
+                    dims,
+                    &[1, 4],
+                    modified,
+                    &h(shared),
+                    &mut ChaCha8Rng::seed_from_u64(6),
+                )
+                .unwrap()
+            };
+            let (mut shared, mut per) = (new(true), new(false));
+            let one = &shared.shared_critic.as_ref().unwrap().net;
+            for g in &per.groups {
+                set_critics_to(&g.critics.as_ref().unwrap().net, g.c, one);
+            }
+            shared.sync_targets().unwrap();
+            per.sync_targets().unwrap();
+            let (mut r1, mut r2) = (ChaCha8Rng::seed_from_u64(2), ChaCha8Rng::seed_from_u64(2));
+            for b in &batches {
+                let l1 = shared.update(b, &mut r1).unwrap();
+                let l2 = per.update(b, &mut r2).unwrap();
+                assert!((l1.critic - l2.critic).abs() <= 1e-5 * l2.critic.abs().max(1.0));
+                assert!((l1.actor - l2.actor).abs() <= 1e-4 * l2.actor.abs().max(1.0));
+            }
+            let close = |x: &[f32], y: &[f32], what: &str| {
+                assert_eq!(x.len(), y.len(), "{what}");
+                for (a, b) in x.iter().zip(y) {
+                    assert!(
+                        (a - b).abs() <= 1e-5 + 1e-4 * b.abs(),
+                        "{what}: {a} against {b}"
+                    );
+                }
+            };
+            for k in 0..dims.k {
+                let (gs, ks) = shared.group_of(k);
+                let (gp, kp) = per.group_of(k);
+                for (ls, lp) in gs.actors.layers.iter().zip(&gp.actors.layers) {
+                    let (ws, wp) = (ls.export(ks).unwrap(), lp.export(kp).unwrap());
+                    close(&ws.0, &wp.0, "actor weight");
+                    close(&ws.1, &wp.1, "actor bias");
+                }
+            }
+            // Every robot's critic moved as the shared one did.
+            let mut want = per_robot_copy(&shared, &per);
+            for (name, v) in per.all_params() {
+                if let Some(w) = want.remove(&name) {
+                    close(&values(&v).unwrap(), &w, &name);
+                }
+            }
+            assert!(want.is_empty(), "not compared: {:?}", want.keys());
+        }
+    }
+
+    /// The shared critic's variables as the per-robot learner `per` lays
+    /// its critics out (by `per`'s names).
+    fn per_robot_copy(
+        shared: &Maddpg,
+        per: &Maddpg,
+    ) -> std::collections::HashMap<String, Vec<f32>> {
+        let sc = shared.shared_critic.as_ref().unwrap();
+        let mut out = std::collections::HashMap::new();
+        for (i, g) in per.groups.iter().enumerate() {
+            let own = g.critics.as_ref().unwrap();
+            for (src, dst) in [(&sc.net, &own.net), (&sc.target, &own.target)] {
+                let copy = dst.deep_clone().unwrap();
+                set_critics_to(&copy, g.c, src);
+                let tag = if std::ptr::eq(dst, &own.net) {
+                    "critic"
+                } else {
+                    "target_critic"
+                };
+                for (name, v) in copy.params(&format!("{}.{tag}", per.stack_prefix(i))) {
+                    out.insert(name, values(&v).unwrap());
+                }
+            }
+        }
+        out
     }
 }

@@ -291,6 +291,24 @@ impl SLin {
             ..*self
         })
     }
+
+    /// A constant layer of `c` agents that are each a copy of this
+    /// one-agent layer (the shared critic seen by `c` actors at once).
+    pub(crate) fn repeat(&self, c: usize) -> CResult<SLin> {
+        let rep = |v: &Var, shape: (usize, usize, usize)| -> CResult<Var> {
+            let one = values(v)?;
+            let mut all = Vec::with_capacity(c * one.len());
+            for _ in 0..c {
+                all.extend_from_slice(&one);
+            }
+            Var::from_vec(all, shape, &Device::Cpu)
+        };
+        Ok(SLin {
+            w: rep(&self.w, (c, self.n_in, self.n_out))?,
+            b: rep(&self.b, (c, 1, self.n_out))?,
+            ..*self
+        })
+    }
 }
 
 /// A multilayer perceptron for each of `c` agents: ReLU between layers, none
@@ -604,6 +622,63 @@ impl Wide {
             }
         })?;
         Tensor::from_vec(out, (c, s * a, h), &Device::Cpu)
+    }
+
+    /// For one critic (`c == 1`) seen by several actors: the
+    /// pre-activations `[views.len(), n, h]` where view `v` leaves out the
+    /// action of slot `views[v]` and takes every other slot's `acts[j][r]`;
+    /// `base [n, h]` is the pre-activation without any action
+    /// (`pre(x, &[], ..)`).
+    pub(crate) fn pre_leaving_out(
+        &self,
+        base: &[f32],
+        acts: &[Vec<usize>],
+        views: &[usize],
+    ) -> CResult<Vec<f32>> {
+        if self.c != 1 {
+            bail!("pre_leaving_out on {} critics, expected one", self.c)
+        }
+        let h = self.h;
+        let n = base.len() / h;
+        let mut out = Vec::with_capacity(views.len() * n * h);
+        for _ in views {
+            out.extend_from_slice(base);
+        }
+        read(self.w.as_tensor(), |w| {
+            for (v, &skip) in views.iter().enumerate() {
+                let ov = &mut out[v * n * h..(v + 1) * n * h];
+                for (j, aj) in acts.iter().enumerate().take(self.slots) {
+                    if j == skip {
+                        continue;
+                    }
+                    for (r, o) in ov.chunks_exact_mut(h).enumerate() {
+                        let row = (self.n_cont + j * self.a + aj[r]) * h;
+                        for (y, wv) in o.iter_mut().zip(&w[row..row + h]) {
+                            *y += wv;
+                        }
+                    }
+                }
+            }
+        })?;
+        Ok(out)
+    }
+
+    /// For one critic (`c == 1`): the rows of the action slots `slots`,
+    /// `[slots.len(), a, h]` (what [`Wide::soft_rows`] gives for critics of
+    /// their own).
+    pub(crate) fn slot_rows(&self, slots: &[usize]) -> CResult<Tensor> {
+        if self.c != 1 {
+            bail!("slot_rows on {} critics, expected one", self.c)
+        }
+        let (h, a) = (self.h, self.a);
+        let mut out = Vec::with_capacity(slots.len() * a * h);
+        read(self.w.as_tensor(), |w| {
+            for &j in slots {
+                let row = (self.n_cont + j * a) * h;
+                out.extend_from_slice(&w[row..row + a * h]);
+            }
+        })?;
+        Tensor::from_vec(out, (slots.len(), a, h), &Device::Cpu)
     }
 
     fn params(&self, prefix: &str, out: &mut Vec<(String, Var)>) {

@@ -34,6 +34,14 @@ fn small() -> HyperParams {
     }
 }
 
+/// Every algorithm, and modified MADDPG with one critic for every robot:
+/// `(algo, shared_critic)`.
+fn variants() -> Vec<(Algo, bool)> {
+    let mut v: Vec<(Algo, bool)> = Algo::ALL.iter().map(|&a| (a, false)).collect();
+    v.push((Algo::ModifiedMaddpg, true));
+    v
+}
+
 fn all_records(t: &Trainer) -> super::replay::Batch {
     let idx: Vec<usize> = (0..t.replay.len - 1).collect();
     t.replay.gather(&idx)
@@ -80,12 +88,13 @@ fn behaviour_and_target_actions_never_break_the_mask() {
 #[test]
 fn critic_loss_falls_on_a_fixed_batch() {
     let line = short_case();
-    for algo in Algo::ALL {
+    for (algo, shared_critic) in variants() {
         // Slow targets, so that the regression problem barely moves.
         let h = HyperParams {
             warmup: 1_000_000,
             tau: 0.001,
             reward_scale: 0.1,
+            shared_critic,
             ..small()
         };
         let mut t = Trainer::new(&line, algo, ObsLayout::Extended, &h, 5).unwrap();
@@ -109,13 +118,14 @@ fn critic_loss_falls_on_a_fixed_batch() {
 #[test]
 fn the_actor_moves_through_the_critic() {
     let line = short_case();
-    for algo in Algo::ALL {
+    for (algo, shared_critic) in variants() {
         // No logit penalty and no imitation: any movement comes from the
         // critic's gradient.
         let h = HyperParams {
             warmup: 1_000_000,
             actor_reg: 0.0,
             bc_weight: 0.0,
+            shared_critic,
             ..small()
         };
         let mut t = Trainer::new(&line, algo, ObsLayout::Extended, &h, 8).unwrap();

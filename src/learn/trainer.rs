@@ -478,6 +478,15 @@ impl Trainer {
         poll: &mut dyn FnMut(super::TrainPhase) -> bool,
     ) -> Result<Trainer> {
         h.validate("hyper-parameters")?;
+        if h.shared_critic && !matches!(algo, Algo::Maddpg | Algo::ModifiedMaddpg) {
+            return Err(Error::InvalidArgument {
+                name: "shared_critic".into(),
+                message: format!(
+                    "applies to maddpg and modified-maddpg (a critic per robot), not to {}",
+                    algo.name()
+                ),
+            });
+        }
         let of = if h.demo == "rollout" {
             crate::policy::rollout::TEACHER_SHIFTS as usize
         } else {
@@ -818,7 +827,7 @@ impl Trainer {
 
     fn hyper_json(&self) -> Value {
         let h = &self.h;
-        json!({
+        let mut v = json!({
             "hidden": h.hidden, "demand_hidden": h.demand_hidden, "gamma": h.gamma,
             "actor_lr": h.actor_lr, "critic_lr": h.critic_lr, "tau": h.tau, "batch": h.batch,
             "replay": h.replay, "update_every": h.update_every, "warmup": h.warmup,
@@ -830,7 +839,13 @@ impl Trainer {
             "bc_weight": h.bc_weight, "select_every": h.select_every,
             "select_episodes": h.select_episodes, "select_seed": h.select_seed.to_string(),
             "wait_hold": h.wait_hold, "n_step": h.n_step,
-        })
+        });
+        // Only when on, so that the checkpoints of runs made before the key
+        // existed still resume.
+        if h.shared_critic {
+            v["shared_critic"] = Value::from(true);
+        }
+        v
     }
 
     /// Everything needed to continue the run.

@@ -123,6 +123,11 @@ pub struct TrainArgs {
     /// with false only the last pending robot of an epoch may not wait).
     #[arg(long)]
     pub allow_idle: Option<bool>,
+    /// (Modified) MADDPG: one critic for every robot instead of one per
+    /// robot (true/false); the critics' cost no longer grows with the
+    /// robots (docs/learning.md, "Shared critic").
+    #[arg(long)]
+    pub shared_critic: Option<bool>,
     /// Gradient-norm clip per network, 0 = none.
     #[arg(long)]
     pub grad_clip: Option<f64>,
@@ -169,6 +174,9 @@ impl TrainArgs {
         let mut v: Vec<(&'static str, Value)> = Vec::new();
         if let Some(b) = self.allow_idle {
             v.push(("no_idle", Value::from(!b)));
+        }
+        if let Some(b) = self.shared_critic {
+            v.push(("shared_critic", Value::from(b)));
         }
         if let Some(d) = &self.demo {
             v.push(("demo", Value::from(d.clone())));
@@ -254,6 +262,7 @@ pub fn hyper_defaults() -> Vec<(&'static str, String)> {
         ("reward_rate_s", h.reward_rate_s.to_string()),
         ("shaping", h.shaping.to_string()),
         ("allow_idle", (!h.no_idle).to_string()),
+        ("shared_critic", h.shared_critic.to_string()),
         ("grad_clip", h.grad_clip.to_string()),
         ("actor_reg", h.actor_reg.to_string()),
         ("checkpoint_every", h.checkpoint_every.to_string()),

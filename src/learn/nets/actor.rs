@@ -16,7 +16,7 @@
 //!
 //! ReLU's derivative is 1 at 0, as candle's autograd takes it.
 
-use super::{read, CResult, SCritic, SMlp};
+use super::{read, CResult, SLin, SMlp};
 use candle_core::{Device, Tensor};
 
 /// What the actors' step needs besides the networks, for `c` agents and `n`
@@ -54,11 +54,14 @@ pub(crate) struct ActorTerms {
 }
 
 /// The actors' loss (summed over the agents) and the gradients `(w, b)` of
-/// every actor layer in order, in the layers' stacked layouts.
+/// every actor layer in order, in the layers' stacked layouts. `critic_rest`
+/// are the critics' layers after the first (stacked like the actors: critic
+/// `k` is agent `k`'s), their first layers given by `b.zc` and
+/// `b.soft_rows`.
 #[allow(clippy::type_complexity)]
 pub(crate) fn actor_loss_grads(
     actors: &SMlp,
-    critics: &SCritic,
+    critic_rest: &[SLin],
     b: &ActorBatch,
     t: ActorTerms,
 ) -> CResult<(f32, Vec<(Vec<f32>, Vec<f32>)>)> {
@@ -114,7 +117,7 @@ pub(crate) fn actor_loss_grads(
     // The critics with the agent's relaxed action.
     let ak = Tensor::from_vec(hard_st, (c, n, a), cpu)?;
     let own = read(&ak.matmul(&b.soft_rows)?, <[f32]>::to_vec)?;
-    let hh = critics.first.h;
+    let hh = b.zc.len() / (c * n);
     let hd = b.zd.as_ref().map_or(0, |v| v.len() / (c * n));
     let w0 = hh + hd;
     let mut z1 = vec![0.0f32; c * n * hh];
@@ -138,10 +141,10 @@ pub(crate) fn actor_loss_grads(
         }
     }
     let mut c_inputs = vec![Tensor::from_vec(h0, (c, n, w0), cpu)?];
-    let mut c_pres: Vec<Vec<f32>> = Vec::with_capacity(critics.rest.len());
-    for (i, l) in critics.rest.iter().enumerate() {
+    let mut c_pres: Vec<Vec<f32>> = Vec::with_capacity(critic_rest.len());
+    for (i, l) in critic_rest.iter().enumerate() {
         let p = l.forward_plain(&c_inputs[i], false)?;
-        if i + 1 < critics.rest.len() {
+        if i + 1 < critic_rest.len() {
             let h: Vec<f32> = p.iter().map(|v| v.max(0.0)).collect();
             c_inputs.push(Tensor::from_vec(h, (c, n, l.n_out), cpu)?);
         }
@@ -169,8 +172,8 @@ pub(crate) fn actor_loss_grads(
         }
     }
     // Back through the critics' later layers (weights constant).
-    for i in (0..critics.rest.len()).rev() {
-        let l = &critics.rest[i];
+    for i in (0..critic_rest.len()).rev() {
+        let l = &critic_rest[i];
         let gt = Tensor::from_vec(g, (c, n, l.n_out), cpu)?;
         let mut gin = read(
             &gt.matmul(&l.w.as_tensor().detach().transpose(1, 2)?)?,
