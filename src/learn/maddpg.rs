@@ -27,6 +27,13 @@
 //! machine has more than one core, in turn otherwise. The split depends on
 //! the number of robots only, never on the machine: a run gives the same
 //! bytes on one core or two.
+//!
+//! With `HyperParams::shared_critic` every robot's critic is one network
+//! (the reward is shared, so the per-robot critics all learn the same
+//! `Q(x, d, a)`): it steps once per update on every robot's next actions
+//! (its target values and forward pass on the two threads), then each
+//! group's actors step through it, robot `k` through its own action slot;
+//! the groups then hold actors only.
 
 use super::agent::{argmax3, imitating, pick, stack3, Dims, Learner, Losses, Shape};
 use super::hyper::HyperParams;
