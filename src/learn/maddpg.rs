@@ -830,6 +830,15 @@ mod tests {
         }
     }
 
+    /// The tests' problem: three robots (two groups), a small observation.
+    const DIMS: Dims = Dims {
+        k: 3,
+        o: 7,
+        a: 5,
+        s: 6,
+        d: 2,
+    };
+
     /// A replay of random records (masks keep the wait action feasible).
     fn random_batch(dims: Dims, n: usize, rng: &mut ChaCha8Rng) -> Batch {
         let lay = Layout {
@@ -872,13 +881,7 @@ mod tests {
     /// after the other, and every agent's weights move.
     #[test]
     fn groups_on_threads_give_the_same_weights_as_in_turn() {
-        let dims = Dims {
-            k: 3,
-            o: 7,
-            a: 5,
-            s: 6,
-            d: 2,
-        };
+        let dims = DIMS;
         for (modified, shared_critic) in [(true, false), (false, false), (true, true)] {
             let h = HyperParams {
                 hidden: vec![16, 16],
@@ -949,13 +952,7 @@ mod tests {
     /// of the same loss, with and without the demand layer and imitation.
     #[test]
     fn the_actor_gradient_by_hand_is_autograds() {
-        let dims = Dims {
-            k: 3,
-            o: 7,
-            a: 5,
-            s: 6,
-            d: 2,
-        };
+        let dims = DIMS;
         for (modified, demo) in [(true, "rollout"), (false, "rollout"), (true, "none")] {
             let h = HyperParams {
                 hidden: vec![16, 12],
@@ -1052,13 +1049,7 @@ mod tests {
     /// same way in both (to rounding), with and without the demand layer.
     #[test]
     fn a_shared_critic_updates_as_identical_critics_per_robot_do() {
-        let dims = Dims {
-            k: 3,
-            o: 7,
-            a: 5,
-            s: 6,
-            d: 2,
-        };
+        let dims = DIMS;
         for modified in [true, false] {
             let h = |shared_critic| HyperParams {
                 hidden: vec![16, 12],
