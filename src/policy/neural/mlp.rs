@@ -33,36 +33,39 @@ impl Layer {
         }
     }
 
-    /// `y = W x + b` (`x.len() == n_in`, `y.len() == n_out`). Outputs go in
-    /// blocks of [`BLOCK`] held in registers across the whole input; each
-    /// output is `b + x_0 w_0 + x_1 w_1 + ...` summed in input order.
+    /// `y = W x + b` (`x.len() == n_in`, `y.len() == n_out`, `nz` at least
+    /// `n_in` long, scratch). The nonzero inputs are listed first, without
+    /// a branch per input (a branch on each one mispredicted about half the
+    /// time on ReLU outputs); then outputs go in blocks of `B` held in
+    /// registers across the listed inputs. Each output is `b + x_i w_i +
+    /// ...` over the nonzero inputs in input order, whatever `B`: zeros are
+    /// skipped, not added.
     #[inline(always)]
-    fn apply(&self, x: &[f32], y: &mut [f32]) {
+    fn apply<const B: usize>(&self, x: &[f32], nz: &mut [u32], y: &mut [f32]) {
+        let nz = nonzero(x, nz);
         let n_out = self.n_out;
-        let full = n_out - n_out % BLOCK;
+        let full = n_out - n_out % B;
         let mut o = 0;
         while o < full {
-            let mut acc = [0.0f32; BLOCK];
-            acc.copy_from_slice(&self.bias[o..o + BLOCK]);
-            for (i, &xi) in x.iter().enumerate() {
-                if xi == 0.0 {
-                    continue;
-                }
-                let row = &self.wt[i * n_out + o..i * n_out + o + BLOCK];
+            let mut acc = [0.0f32; B];
+            acc.copy_from_slice(&self.bias[o..o + B]);
+            for &i in nz {
+                let i = i as usize;
+                let xi = x[i];
+                let row = &self.wt[i * n_out + o..i * n_out + o + B];
                 for (a, &w) in acc.iter_mut().zip(row) {
                     *a += xi * w;
                 }
             }
-            y[o..o + BLOCK].copy_from_slice(&acc);
-            o += BLOCK;
+            y[o..o + B].copy_from_slice(&acc);
+            o += B;
         }
         if full < n_out {
             let y = &mut y[full..];
             y.copy_from_slice(&self.bias[full..]);
-            for (i, &xi) in x.iter().enumerate() {
-                if xi == 0.0 {
-                    continue;
-                }
+            for &i in nz {
+                let i = i as usize;
+                let xi = x[i];
                 for (yo, &w) in y
                     .iter_mut()
                     .zip(&self.wt[i * n_out + full..(i + 1) * n_out])
@@ -74,8 +77,30 @@ impl Layer {
     }
 }
 
-/// Outputs per register block of [`Layer::apply`] (4 AVX registers).
+/// The indices of `x`'s nonzero entries, in order, written into `out` (at
+/// least `x.len()` long): every index is written, the count moves only past
+/// a nonzero one.
+#[inline(always)]
+fn nonzero<'a>(x: &[f32], out: &'a mut [u32]) -> &'a [u32] {
+    let out = &mut out[..x.len()];
+    let mut n = 0;
+    for (i, &xi) in x.iter().enumerate() {
+        debug_assert!(n <= i);
+        // SAFETY: n <= i (n grows by at most one an entry) and i <
+        // x.len() == out.len(), so the slot is in bounds.
+        unsafe { *out.get_unchecked_mut(n) = i as u32 };
+        n += usize::from(xi != 0.0);
+    }
+    &out[..n]
+}
+
+/// Outputs per register block of [`Layer::apply`] in the portable path
+/// (8 SSE registers).
 const BLOCK: usize = 32;
+/// The same with AVX: 8 registers of 8 lanes, i.e. 8 independent chains
+/// of additions (with 4, the adds' latency, not their throughput, bounded
+/// a hidden layer of 64).
+const BLOCK_AVX: usize = 64;
 
 #[inline(always)]
 fn relu(v: &mut [f32]) {
@@ -113,50 +138,66 @@ impl Mlp {
         2 * self.max_hidden
     }
 
+    /// Scratch indices [`forward`](Mlp::forward) needs: the widest input.
+    pub(crate) fn index_len(&self) -> usize {
+        self.layers.iter().map(|l| l.n_in).max().unwrap_or(0)
+    }
+
     /// Forward pass of `input` into `out` (`n_out`), ReLU between layers and
-    /// none after the last. `tmp` holds at least `scratch_len()` floats.
-    /// Allocates nothing.
+    /// none after the last. `tmp` holds at least `scratch_len()` floats and
+    /// `nz` at least `index_len()` indices. Allocates nothing.
     ///
     /// On x86-64 CPUs with AVX the same code runs compiled for AVX (8 lanes
     /// instead of SSE2's 4). Every output element is the same sequence of
     /// separate multiplies and adds either way (no fused multiply-add, no
     /// reassociation), so both give bit-identical results.
-    pub(crate) fn forward(&self, input: &[f32], out: &mut [f32], tmp: &mut [f32]) {
+    pub(crate) fn forward(&self, input: &[f32], out: &mut [f32], tmp: &mut [f32], nz: &mut [u32]) {
         #[cfg(target_arch = "x86_64")]
         if std::arch::is_x86_feature_detected!("avx") {
             // SAFETY: the CPU supports AVX (checked just above).
-            unsafe { self.forward_avx(input, out, tmp) };
+            unsafe { self.forward_avx(input, out, tmp, nz) };
             return;
         }
-        self.forward_portable(input, out, tmp);
+        self.forward_portable(input, out, tmp, nz);
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx")]
-    unsafe fn forward_avx(&self, input: &[f32], out: &mut [f32], tmp: &mut [f32]) {
-        self.forward_portable(input, out, tmp);
+    unsafe fn forward_avx(&self, input: &[f32], out: &mut [f32], tmp: &mut [f32], nz: &mut [u32]) {
+        self.forward_blocks::<BLOCK_AVX>(input, out, tmp, nz);
     }
 
     /// The forward pass for the baseline target features.
+    fn forward_portable(&self, input: &[f32], out: &mut [f32], tmp: &mut [f32], nz: &mut [u32]) {
+        self.forward_blocks::<BLOCK>(input, out, tmp, nz);
+    }
+
+    /// The forward pass, outputs in blocks of `B`.
     #[inline(always)]
-    fn forward_portable(&self, input: &[f32], out: &mut [f32], tmp: &mut [f32]) {
+    fn forward_blocks<const B: usize>(
+        &self,
+        input: &[f32],
+        out: &mut [f32],
+        tmp: &mut [f32],
+        nz: &mut [u32],
+    ) {
         let n = self.layers.len();
         if n == 1 {
-            self.layers[0].apply(input, out);
+            self.layers[0].apply::<B>(input, nz, out);
             return;
         }
         let (a, b) = tmp[..2 * self.max_hidden].split_at_mut(self.max_hidden);
         let first = &self.layers[0];
-        first.apply(input, &mut a[..first.n_out]);
+        first.apply::<B>(input, nz, &mut a[..first.n_out]);
         relu(&mut a[..first.n_out]);
         // After layer i (0-based) the activation is in `a` for even i, `b` for odd.
         for i in 1..n - 1 {
             let layer = &self.layers[i];
             if i % 2 == 1 {
-                layer.apply(&a[..layer.n_in], &mut b[..layer.n_out]);
+                layer.apply::<B>(&a[..layer.n_in], nz, &mut b[..layer.n_out]);
                 relu(&mut b[..layer.n_out]);
             } else {
-                layer.apply(&b[..layer.n_in], &mut a[..layer.n_out]);
+                layer.apply::<B>(&b[..layer.n_in], nz, &mut a[..layer.n_out]);
                 relu(&mut a[..layer.n_out]);
             }
         }
@@ -166,7 +207,7 @@ impl Mlp {
         } else {
             &b[..last.n_in]
         };
-        last.apply(x, out);
+        last.apply::<B>(x, nz, out);
     }
 }
 
@@ -216,7 +257,8 @@ mod tests {
         let want = naive(&weights, &x);
         let mut out = vec![0.0f32; mlp.n_out()];
         let mut tmp = vec![0.0f32; mlp.scratch_len()];
-        mlp.forward(&x, &mut out, &mut tmp);
+        let mut nz = vec![0u32; mlp.index_len()];
+        mlp.forward(&x, &mut out, &mut tmp, &mut nz);
         for (a, b) in out.iter().zip(&want) {
             assert!(
                 (a - b).abs() <= 1e-5 * (1.0 + b.abs()),
@@ -246,12 +288,99 @@ mod tests {
         let mut a = vec![0.0f32; 17];
         let mut b = vec![0.0f32; 17];
         let mut tmp = vec![0.0f32; mlp.scratch_len()];
-        mlp.forward(&x, &mut a, &mut tmp);
-        mlp.forward_portable(&x, &mut b, &mut tmp);
+        let mut nz = vec![0u32; mlp.index_len()];
+        mlp.forward(&x, &mut a, &mut tmp, &mut nz);
+        mlp.forward_portable(&x, &mut b, &mut tmp, &mut nz);
         assert_eq!(
             a.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
             b.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
         );
+    }
+
+    /// The documented order, in scalar code: each output is its bias plus
+    /// `x_i * w_i` over the nonzero inputs, in input order.
+    fn in_input_order(layers: &[(usize, usize, Vec<f32>, Vec<f32>)], x: &[f32]) -> Vec<f32> {
+        let mut v = x.to_vec();
+        for (k, (o, i, w, b)) in layers.iter().enumerate() {
+            let mut y = b.clone();
+            for (r, yr) in y.iter_mut().enumerate() {
+                for c in 0..*i {
+                    if v[c] != 0.0 {
+                        *yr += v[c] * w[r * i + c];
+                    }
+                }
+            }
+            if k + 1 < layers.len() {
+                y.iter_mut().for_each(|a| *a = a.max(0.0));
+            }
+            debug_assert_eq!(y.len(), *o);
+            v = y;
+        }
+        v
+    }
+
+    /// Bit for bit, on widths that fill the blocks of both paths and leave
+    /// remainders, with weights of magnitudes from 1e-3 to 1e3 (so that any
+    /// other order of the sums would show in the last bits) and inputs with
+    /// zeros of both signs.
+    #[test]
+    fn every_output_is_summed_in_input_order_to_the_bit() {
+        for sizes in [
+            &[57usize, 64, 64, 17][..],
+            &[130, 71, 64, 17],
+            &[9, 200, 33, 5],
+            &[300, 7],
+        ] {
+            let mut t = 0.29f32;
+            let mut next = || {
+                t = (t * 9.13 + 0.377).fract();
+                t
+            };
+            let layers: Vec<(usize, usize, Vec<f32>, Vec<f32>)> = sizes
+                .windows(2)
+                .map(|w| {
+                    let (i, o) = (w[0], w[1]);
+                    let mut draw = || (next() - 0.5) * 10f32.powf(6.0 * next() - 3.0);
+                    let wt: Vec<f32> = (0..o * i).map(|_| draw()).collect();
+                    let b: Vec<f32> = (0..o).map(|_| draw()).collect();
+                    (o, i, wt, b)
+                })
+                .collect();
+            let mlp = Mlp::new(
+                layers
+                    .iter()
+                    .map(|(o, i, w, b)| Layer::from_out_in(*o, *i, w, b.clone()))
+                    .collect(),
+            );
+            let x: Vec<f32> = (0..sizes[0])
+                .map(|k| match k % 4 {
+                    0 => 0.0,
+                    1 => -0.0,
+                    _ => next() * 4.0 - 2.0,
+                })
+                .collect();
+            let want: Vec<u32> = in_input_order(&layers, &x)
+                .iter()
+                .map(|v| v.to_bits())
+                .collect();
+            let n_out = *sizes.last().unwrap();
+            let mut tmp = vec![0.0f32; mlp.scratch_len()];
+            let mut nz = vec![0u32; mlp.index_len()];
+            let mut a = vec![0.0f32; n_out];
+            let mut b = vec![0.0f32; n_out];
+            mlp.forward(&x, &mut a, &mut tmp, &mut nz);
+            mlp.forward_portable(&x, &mut b, &mut tmp, &mut nz);
+            assert_eq!(
+                a.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+                want,
+                "{sizes:?}"
+            );
+            assert_eq!(
+                b.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+                want,
+                "{sizes:?}"
+            );
+        }
     }
 
     #[test]

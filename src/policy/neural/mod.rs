@@ -32,6 +32,8 @@ struct Inner {
     mlps: Vec<Mlp>,
     /// Scratch floats one decision needs: input, MLP output, hidden ping-pong.
     scratch_len: usize,
+    /// Scratch indices of the forward pass (`Mlp::index_len`).
+    index_len: usize,
 }
 
 /// A loaded policy. Cloning shares the weights.
@@ -40,20 +42,30 @@ pub struct NeuralPolicy {
     inner: Arc<Inner>,
 }
 
-/// Per-thread scratch: floats for input/output/hidden layers, and a mask.
+/// Per-thread scratch: floats for input/output/hidden layers, a mask, and
+/// the forward pass's indices of nonzero inputs.
 struct Scratch {
     f: Vec<f32>,
     mask: Vec<bool>,
+    nz: Vec<u32>,
 }
 
 thread_local! {
-    static SCRATCH: RefCell<Scratch> = const { RefCell::new(Scratch { f: Vec::new(), mask: Vec::new() }) };
+    static SCRATCH: RefCell<Scratch> = const {
+        RefCell::new(Scratch { f: Vec::new(), mask: Vec::new(), nz: Vec::new() })
+    };
 }
 
-/// Run `f` with this thread's scratch (grown to `n_f` floats and `n_mask`
-/// flags). Should the scratch be in use already (it cannot be with the
-/// functions of this module, which never nest), fresh space is used instead.
-fn with_scratch<R>(n_f: usize, n_mask: usize, f: impl FnOnce(&mut [f32], &mut [bool]) -> R) -> R {
+/// Run `f` with this thread's scratch (grown to `n_f` floats, `n_mask`
+/// flags and `n_nz` indices). Should the scratch be in use already (it
+/// cannot be with the functions of this module, which never nest), fresh
+/// space is used instead.
+fn with_scratch<R>(
+    n_f: usize,
+    n_mask: usize,
+    n_nz: usize,
+    f: impl FnOnce(&mut [f32], &mut [bool], &mut [u32]) -> R,
+) -> R {
     let mut f = Some(f);
     let done = SCRATCH.with(|cell| {
         cell.try_borrow_mut().ok().map(|mut s| {
@@ -63,8 +75,11 @@ fn with_scratch<R>(n_f: usize, n_mask: usize, f: impl FnOnce(&mut [f32], &mut [b
             if s.mask.len() < n_mask {
                 s.mask.resize(n_mask, false);
             }
-            let Scratch { f: fl, mask } = &mut *s;
-            (f.take().expect("called once"))(&mut fl[..n_f], &mut mask[..n_mask])
+            if s.nz.len() < n_nz {
+                s.nz.resize(n_nz, 0);
+            }
+            let Scratch { f: fl, mask, nz } = &mut *s;
+            (f.take().expect("called once"))(&mut fl[..n_f], &mut mask[..n_mask], &mut nz[..n_nz])
         })
     });
     match done {
@@ -72,7 +87,8 @@ fn with_scratch<R>(n_f: usize, n_mask: usize, f: impl FnOnce(&mut [f32], &mut [b
         None => {
             let mut fl = vec![0.0f32; n_f];
             let mut mask = vec![false; n_mask];
-            (f.take().expect("not called yet"))(&mut fl, &mut mask)
+            let mut nz = vec![0u32; n_nz];
+            (f.take().expect("not called yet"))(&mut fl, &mut mask, &mut nz)
         }
     }
 }
@@ -135,12 +151,14 @@ impl NeuralPolicy {
         let meta = parsed.meta;
         let io = meta.mlp_input_len() + meta.mlp_output_len();
         let hidden = parsed.mlps.iter().map(Mlp::scratch_len).max().unwrap_or(0);
+        let index_len = parsed.mlps.iter().map(Mlp::index_len).max().unwrap_or(0);
         Ok(NeuralPolicy {
             inner: Arc::new(Inner {
                 meta,
                 source: source.to_string(),
                 mlps: parsed.mlps,
                 scratch_len: io + hidden,
+                index_len,
             }),
         })
     }
@@ -246,8 +264,15 @@ impl NeuralPolicy {
     }
 
     /// The forward pass for `robot` on a checked input, with scratch `f`
-    /// (`scratch_len`). Returns the robot's `n_actions` outputs, a slice of `f`.
-    fn forward_in<'s>(&self, robot: usize, input_at: usize, f: &'s mut [f32]) -> &'s [f32] {
+    /// (`scratch_len`) and `nz` (`index_len`). Returns the robot's
+    /// `n_actions` outputs, a slice of `f`.
+    fn forward_in<'s>(
+        &self,
+        robot: usize,
+        input_at: usize,
+        f: &'s mut [f32],
+        nz: &mut [u32],
+    ) -> &'s [f32] {
         let meta = &self.inner.meta;
         let (n_in, n_out, n_a) = (meta.mlp_input_len(), meta.mlp_output_len(), meta.n_actions);
         let (input, rest) = f.split_at_mut(input_at + n_in);
@@ -257,7 +282,7 @@ impl NeuralPolicy {
             ActorKind::PerRobot => robot,
             ActorKind::Joint | ActorKind::QShared => 0,
         };
-        self.inner.mlps[k].forward(input, out, tmp);
+        self.inner.mlps[k].forward(input, out, tmp, nz);
         match meta.actor {
             ActorKind::Joint => &out[robot * n_a..(robot + 1) * n_a],
             ActorKind::PerRobot | ActorKind::QShared => &out[..n_a],
@@ -277,10 +302,15 @@ impl NeuralPolicy {
                 format!("length {}, the policy has {n_a} actions", out.len()),
             ));
         }
-        with_scratch(self.inner.scratch_len, 0, |f, _| {
-            f[..input.len()].copy_from_slice(input);
-            out.copy_from_slice(self.forward_in(robot, 0, f));
-        });
+        with_scratch(
+            self.inner.scratch_len,
+            0,
+            self.inner.index_len,
+            |f, _, nz| {
+                f[..input.len()].copy_from_slice(input);
+                out.copy_from_slice(self.forward_in(robot, 0, f, nz));
+            },
+        );
         Ok(())
     }
 
@@ -295,10 +325,15 @@ impl NeuralPolicy {
                 format!("length {}, the policy has {n_a} actions", mask.len()),
             ));
         }
-        Ok(with_scratch(self.inner.scratch_len, 0, |f, _| {
-            f[..input.len()].copy_from_slice(input);
-            masked_argmax(self.forward_in(robot, 0, f), mask)
-        }))
+        Ok(with_scratch(
+            self.inner.scratch_len,
+            0,
+            self.inner.index_len,
+            |f, _, nz| {
+                f[..input.len()].copy_from_slice(input);
+                masked_argmax(self.forward_in(robot, 0, f, nz), mask)
+            },
+        ))
     }
 
     /// Write this policy's input for `robot` into `out` (`input_len()`).
@@ -345,17 +380,22 @@ impl NeuralPolicy {
         let meta = &self.inner.meta;
         let n_in = meta.mlp_input_len();
         let n_mask = if mask.is_some() { 0 } else { meta.n_actions };
-        with_scratch(self.inner.scratch_len, n_mask, |f, m| {
-            self.build_input(line, state, robot, &mut f[..n_in]);
-            let mask = match mask {
-                Some(given) => given,
-                None => {
-                    env::action_mask(line, state, robot, m);
-                    &*m
-                }
-            };
-            masked_argmax(self.forward_in(robot, 0, f), mask)
-        })
+        with_scratch(
+            self.inner.scratch_len,
+            n_mask,
+            self.inner.index_len,
+            |f, m, nz| {
+                self.build_input(line, state, robot, &mut f[..n_in]);
+                let mask = match mask {
+                    Some(given) => given,
+                    None => {
+                        env::action_mask(line, state, robot, m);
+                        &*m
+                    }
+                };
+                masked_argmax(self.forward_in(robot, 0, f, nz), mask)
+            },
+        )
     }
 
     /// The action for `robot` in a plant state a gateway reports: checks the
