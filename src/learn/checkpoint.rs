@@ -9,12 +9,14 @@ use super::nets::{set_values, values, Adam, CResult};
 use crate::error::{Error, Result};
 use candle_core::Var;
 use rand_chacha::ChaCha8Rng;
-use safetensors::tensor::{Dtype, TensorView};
+use safetensors::tensor::{Dtype, Metadata, TensorInfo};
 use serde_json::{json, Map, Value};
+use std::borrow::Cow;
 use std::collections::{BTreeMap, HashMap};
+use std::io::Write;
 use std::path::Path;
 
-pub(crate) use crate::eval::write_atomic;
+pub(crate) use crate::eval::{write_atomic, write_atomic_with};
 
 /// Remove the temporary files of [`write_atomic`] (and of the policy
 /// writer) for `names` in `dir` that a process no longer running left
@@ -79,48 +81,110 @@ pub(crate) fn rng_from(v: &Value, what: &str) -> std::result::Result<ChaCha8Rng,
     Ok(r)
 }
 
-/// Tensors being assembled for a file.
+/// Tensors being assembled for a file: the large ones (the replay rings)
+/// borrowed, so that a checkpoint streams them into its file without a copy
+/// in memory.
 #[derive(Default)]
-pub(crate) struct TensorSet {
-    items: BTreeMap<String, (Vec<usize>, Vec<u8>)>,
+pub(crate) struct TensorSet<'a> {
+    items: BTreeMap<String, (Vec<usize>, Cow<'a, [f32]>)>,
 }
 
-impl TensorSet {
-    pub(crate) fn put(&mut self, name: String, shape: Vec<usize>, data: &[f32]) {
-        let mut b = Vec::with_capacity(data.len() * 4);
-        for x in data {
-            b.extend_from_slice(&x.to_le_bytes());
-        }
-        self.items.insert(name, (shape, b));
+/// Bytes [`TensorSet::write`] converts and hands to the writer at a time.
+const WRITE_CHUNK: usize = 1 << 20;
+
+impl<'a> TensorSet<'a> {
+    pub(crate) fn put(&mut self, name: String, shape: Vec<usize>, data: &'a [f32]) {
+        self.items.insert(name, (shape, Cow::Borrowed(data)));
+    }
+
+    pub(crate) fn put_owned(&mut self, name: String, shape: Vec<usize>, data: Vec<f32>) {
+        self.items.insert(name, (shape, Cow::Owned(data)));
     }
 
     pub(crate) fn put_var(&mut self, name: &str, v: &Var) -> CResult<()> {
-        self.put(name.to_string(), v.dims().to_vec(), &values(v)?);
+        self.put_owned(name.to_string(), v.dims().to_vec(), values(v)?);
         Ok(())
     }
 
     /// An optimizer's moments, each one flat tensor over its parameters in
     /// order (`opt.{name}.m`, `opt.{name}.v`).
-    pub(crate) fn put_adam(&mut self, opt: &Adam) {
+    pub(crate) fn put_adam(&mut self, opt: &'a Adam) {
         self.put(format!("opt.{}.m", opt.name), vec![opt.m.len()], &opt.m);
         self.put(format!("opt.{}.v", opt.name), vec![opt.v.len()], &opt.v);
     }
 
-    /// Serialise with `meta` as the single metadata entry `key`.
-    pub(crate) fn serialize(&self, key: &str, meta: &Value) -> Result<Vec<u8>> {
-        let views = self
+    /// The file's first bytes: the header's length and the header, with
+    /// `meta` as the single metadata entry `key`, built by the safetensors
+    /// crate's own `Metadata` exactly as its `serialize` builds it (tensors
+    /// by name, the JSON padded with spaces to a multiple of 8 bytes).
+    fn header(&self, key: &str, meta: &Value) -> Result<Vec<u8>> {
+        let mut offset = 0;
+        let infos = self
             .items
             .iter()
-            .map(|(n, (shape, data))| {
-                TensorView::new(Dtype::F32, shape.clone(), data)
-                    .map(|v| (n.clone(), v))
-                    .map_err(|e| Error::Train(format!("tensor {n}: {e}")))
+            .map(|(name, (shape, data))| {
+                let n = data.len() * 4;
+                let info = TensorInfo {
+                    dtype: Dtype::F32,
+                    shape: shape.clone(),
+                    data_offsets: (offset, offset + n),
+                };
+                offset += n;
+                (name.clone(), info)
             })
-            .collect::<Result<Vec<_>>>()?;
+            .collect();
         let mut md = HashMap::new();
         md.insert(key.to_string(), meta.to_string());
-        safetensors::tensor::serialize(views, Some(md))
-            .map_err(|e| Error::Train(format!("serialising: {e}")))
+        let bad = |e: String| Error::Train(format!("serialising: {e}"));
+        let header = Metadata::new(Some(md), infos).map_err(|e| bad(e.to_string()))?;
+        let mut json = serde_json::to_string(&header)
+            .map_err(|e| bad(e.to_string()))?
+            .into_bytes();
+        json.resize(json.len().next_multiple_of(8), b' ');
+        let mut out = (json.len() as u64).to_le_bytes().to_vec();
+        out.extend_from_slice(&json);
+        Ok(out)
+    }
+
+    /// Write the file into `w`: the header, then every tensor's values as
+    /// little-endian bytes, converted a chunk at a time.
+    fn write(&self, header: &[u8], w: &mut dyn Write) -> std::io::Result<()> {
+        w.write_all(header)?;
+        let mut buf = Vec::with_capacity(WRITE_CHUNK);
+        for (_, data) in self.items.values() {
+            let mut rest: &[f32] = data;
+            while !rest.is_empty() {
+                let room = ((WRITE_CHUNK - buf.len()) / 4).clamp(1, rest.len());
+                let (now, later) = rest.split_at(room);
+                for x in now {
+                    buf.extend_from_slice(&x.to_le_bytes());
+                }
+                if buf.len() + 4 > WRITE_CHUNK {
+                    w.write_all(&buf)?;
+                    buf.clear();
+                }
+                rest = later;
+            }
+        }
+        w.write_all(&buf)
+    }
+
+    /// The whole file in memory, with `meta` as the single metadata entry
+    /// `key` (the same bytes [`write_file`](TensorSet::write_file) writes).
+    #[cfg(test)]
+    pub(crate) fn serialize(&self, key: &str, meta: &Value) -> Result<Vec<u8>> {
+        let header = self.header(key, meta)?;
+        let mut out = Vec::new();
+        self.write(&header, &mut out)
+            .map_err(|e| Error::Train(format!("serialising: {e}")))?;
+        Ok(out)
+    }
+
+    /// Stream the file to `path` ([`write_atomic_with`]), with `meta` as
+    /// the single metadata entry `key`.
+    pub(crate) fn write_file(&self, path: &Path, key: &str, meta: &Value) -> Result<()> {
+        let header = self.header(key, meta)?;
+        write_atomic_with(path, |w| self.write(&header, w))
     }
 }
 
@@ -252,7 +316,7 @@ pub(crate) fn with_tensors_renamed(
             .chunks_exact(4)
             .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
             .collect();
-        out.put(name, view.shape().to_vec(), &data);
+        out.put_owned(name, view.shape().to_vec(), data);
     }
     out.serialize(key, &meta).unwrap()
 }
@@ -266,6 +330,60 @@ mod tests {
         let _ = std::fs::remove_dir_all(&d);
         std::fs::create_dir_all(&d).unwrap();
         d
+    }
+
+    /// The streamed file is, byte for byte, what the safetensors crate's
+    /// own serializer makes of the same tensors and metadata, with tensors
+    /// put in any order and one larger than a write chunk.
+    #[test]
+    fn a_streamed_file_has_the_bytes_of_the_crates_serializer() {
+        use safetensors::tensor::TensorView;
+        let d = scratch("stream");
+        let big: Vec<f32> = (0..(super::WRITE_CHUNK / 4) * 3 + 17)
+            .map(|i| (i as f32 * 0.37).sin())
+            .collect();
+        let small = vec![1.5f32, -0.0, f32::MIN_POSITIVE, 3e38];
+        let odd: Vec<f32> = (0..7).map(|i| i as f32 - 3.25).collect();
+        let mut ts = super::TensorSet::default();
+        ts.put("replay.data".into(), vec![big.len()], &big);
+        ts.put_owned("b.small".into(), vec![2, 2], small.clone());
+        ts.put("a.odd".into(), vec![7], &odd);
+        let meta = serde_json::json!({"format": "test", "curve": [1, 2, 3], "wall_s": 0.25});
+        let file = d.join("c.safetensors");
+        ts.write_file(&file, "fmsched.test", &meta).unwrap();
+        let streamed = std::fs::read(&file).unwrap();
+        let bytes = |v: &[f32]| v.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>();
+        let (b_big, b_small, b_odd) = (bytes(&big), bytes(&small), bytes(&odd));
+        let views = vec![
+            (
+                "replay.data",
+                TensorView::new(super::Dtype::F32, vec![big.len()], &b_big).unwrap(),
+            ),
+            (
+                "b.small",
+                TensorView::new(super::Dtype::F32, vec![2, 2], &b_small).unwrap(),
+            ),
+            (
+                "a.odd",
+                TensorView::new(super::Dtype::F32, vec![7], &b_odd).unwrap(),
+            ),
+        ];
+        let mut md = std::collections::HashMap::new();
+        md.insert("fmsched.test".to_string(), meta.to_string());
+        let want = safetensors::tensor::serialize(views, Some(md)).unwrap();
+        assert_eq!(streamed.len(), want.len());
+        assert!(
+            streamed == want,
+            "the streamed file differs from the crate's bytes"
+        );
+        assert!(ts.serialize("fmsched.test", &meta).unwrap() == want);
+        let names: Vec<_> = std::fs::read_dir(&d)
+            .unwrap()
+            .flatten()
+            .map(|e| e.file_name())
+            .collect();
+        assert_eq!(names.len(), 1, "{names:?}");
+        std::fs::remove_dir_all(&d).unwrap();
     }
 
     #[test]

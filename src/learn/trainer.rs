@@ -3,7 +3,7 @@
 //! every `update_every` epochs, and the files of a run.
 
 use super::agent::{Dims, Learner, Shape};
-use super::checkpoint::{rng_from, rng_state, write_atomic, Loaded, TensorSet};
+use super::checkpoint::{rng_from, rng_state, Loaded, TensorSet};
 use super::curve::{self, Row};
 use super::ddpg::Ddpg;
 use super::dqn::Dqn;
@@ -848,8 +848,17 @@ impl Trainer {
         v
     }
 
-    /// Everything needed to continue the run.
+    /// Everything needed to continue the run, as one file in memory (what
+    /// [`save`](Trainer::save) streams into its file).
+    #[cfg(test)]
     pub(crate) fn checkpoint_bytes(&self) -> Result<Vec<u8>> {
+        let (ts, meta) = self.checkpoint_parts()?;
+        ts.serialize(CHECKPOINT_KEY, &meta)
+    }
+
+    /// The checkpoint's tensors (the replay rings borrowed, not copied) and
+    /// its metadata.
+    fn checkpoint_parts(&self) -> Result<(TensorSet<'_>, Value)> {
         let mut ts = TensorSet::default();
         for (name, v) in self.learner.all_params() {
             ts.put_var(&name, &v).map_err(ce)?;
@@ -898,7 +907,7 @@ impl Trainer {
             "rng_update": rng_state(&self.rng_update),
             "curve": self.curve.iter().map(Row::to_json).collect::<Vec<_>>(),
         });
-        ts.serialize(CHECKPOINT_KEY, &meta)
+        Ok((ts, meta))
     }
 
     /// Continue the run saved at `path`; it must be the same run (algorithm,
@@ -1016,10 +1025,10 @@ impl Trainer {
     pub(crate) fn save(&self, dir: &Path) -> Result<()> {
         let (meta, tensors) = self.policy()?;
         write_policy(&dir.join("policy.safetensors"), &meta, &tensors)?;
-        write_atomic(
-            &dir.join("checkpoint.safetensors"),
-            &self.checkpoint_bytes()?,
-        )?;
+        // Streamed into the file: a checkpoint holds the replay rings (144
+        // MB on a six-robot line), which are not copied in memory first.
+        let (ts, meta) = self.checkpoint_parts()?;
+        ts.write_file(&dir.join("checkpoint.safetensors"), CHECKPOINT_KEY, &meta)?;
         self.save_curve(dir)
     }
 
