@@ -8,10 +8,16 @@
 pub(crate) struct Layer {
     pub(crate) n_in: usize,
     pub(crate) n_out: usize,
-    /// `wt[i * n_out + o] = W[o][i]`.
+    /// `n_out` rounded up to a multiple of [`LANES`]: the row length of
+    /// `wt` and the length of `bias`, zero past `n_out`.
+    stride: usize,
+    /// `wt[i * stride + o] = W[o][i]`.
     wt: Vec<f32>,
     bias: Vec<f32>,
 }
+
+/// Outputs of the smallest register block: 8 (one AVX register, two SSE).
+const LANES: usize = 8;
 
 impl Layer {
     /// Build from a weight in the PyTorch/candle layout `[out, in]`
@@ -19,15 +25,19 @@ impl Layer {
     pub(crate) fn from_out_in(n_out: usize, n_in: usize, weight: &[f32], bias: Vec<f32>) -> Layer {
         debug_assert_eq!(weight.len(), n_out * n_in);
         debug_assert_eq!(bias.len(), n_out);
-        let mut wt = vec![0.0f32; n_in * n_out];
+        let stride = n_out.next_multiple_of(LANES);
+        let mut wt = vec![0.0f32; n_in * stride];
         for o in 0..n_out {
             for i in 0..n_in {
-                wt[i * n_out + o] = weight[o * n_in + i];
+                wt[i * stride + o] = weight[o * n_in + i];
             }
         }
+        let mut bias = bias;
+        bias.resize(stride, 0.0);
         Layer {
             n_in,
             n_out,
+            stride,
             wt,
             bias,
         }
@@ -36,44 +46,56 @@ impl Layer {
     /// `y = W x + b` (`x.len() == n_in`, `y.len() == n_out`, `nz` at least
     /// `n_in` long, scratch). The nonzero inputs are listed first, without
     /// a branch per input (a branch on each one mispredicted about half the
-    /// time on ReLU outputs); then outputs go in blocks of `B` held in
-    /// registers across the listed inputs. Each output is `b + x_i w_i +
-    /// ...` over the nonzero inputs in input order, whatever `B`: zeros are
+    /// time on ReLU outputs); then the outputs go in blocks of `B`, and the
+    /// rest in one block of a multiple of 8, each block held in registers
+    /// across the listed inputs. Each output is `b + x_i w_i + ...` over the
+    /// nonzero inputs in input order, whatever the blocks: zeros are
     /// skipped, not added.
     #[inline(always)]
     fn apply<const B: usize>(&self, x: &[f32], nz: &mut [u32], y: &mut [f32]) {
         let nz = nonzero(x, nz);
-        let n_out = self.n_out;
-        let full = n_out - n_out % B;
+        let full = self.stride - self.stride % B;
         let mut o = 0;
         while o < full {
-            let mut acc = [0.0f32; B];
-            acc.copy_from_slice(&self.bias[o..o + B]);
-            for &i in nz {
-                let i = i as usize;
-                let xi = x[i];
-                let row = &self.wt[i * n_out + o..i * n_out + o + B];
-                for (a, &w) in acc.iter_mut().zip(row) {
-                    *a += xi * w;
-                }
-            }
-            y[o..o + B].copy_from_slice(&acc);
+            self.block::<B>(x, nz, o, y);
             o += B;
         }
-        if full < n_out {
-            let y = &mut y[full..];
-            y.copy_from_slice(&self.bias[full..]);
-            for &i in nz {
-                let i = i as usize;
-                let xi = x[i];
-                for (yo, &w) in y
-                    .iter_mut()
-                    .zip(&self.wt[i * n_out + full..(i + 1) * n_out])
-                {
-                    *yo += xi * w;
+        // The rest, a multiple of LANES below B (B <= 64).
+        match self.stride - full {
+            0 => {}
+            8 => self.block::<8>(x, nz, o, y),
+            16 => self.block::<16>(x, nz, o, y),
+            24 => self.block::<24>(x, nz, o, y),
+            32 => self.block::<32>(x, nz, o, y),
+            40 => self.block::<40>(x, nz, o, y),
+            48 => self.block::<48>(x, nz, o, y),
+            56 => self.block::<56>(x, nz, o, y),
+            _ => {
+                while o < self.stride {
+                    self.block::<LANES>(x, nz, o, y);
+                    o += LANES;
                 }
             }
         }
+    }
+
+    /// Outputs `o .. o + N` (those below `n_out` stored into `y`) over the
+    /// listed inputs `nz`, in registers.
+    #[inline(always)]
+    fn block<const N: usize>(&self, x: &[f32], nz: &[u32], o: usize, y: &mut [f32]) {
+        let s = self.stride;
+        let mut acc = [0.0f32; N];
+        acc.copy_from_slice(&self.bias[o..o + N]);
+        for &i in nz {
+            let i = i as usize;
+            let xi = x[i];
+            let row = &self.wt[i * s + o..i * s + o + N];
+            for (a, &w) in acc.iter_mut().zip(row) {
+                *a += xi * w;
+            }
+        }
+        let end = (o + N).min(self.n_out);
+        y[o..end].copy_from_slice(&acc[..end - o]);
     }
 }
 
@@ -320,7 +342,8 @@ mod tests {
     }
 
     /// Bit for bit, on widths that fill the blocks of both paths and leave
-    /// remainders, with weights of magnitudes from 1e-3 to 1e3 (so that any
+    /// every kind of rest (8 to 56 outputs past the full blocks of 32 and
+    /// of 64, and widths that are no multiple of 8), with weights of magnitudes from 1e-3 to 1e3 (so that any
     /// other order of the sums would show in the last bits) and inputs with
     /// zeros of both signs.
     #[test]
@@ -330,6 +353,7 @@ mod tests {
             &[130, 71, 64, 17],
             &[9, 200, 33, 5],
             &[300, 7],
+            &[12, 16, 30, 47, 56, 120, 100, 1],
         ] {
             let mut t = 0.29f32;
             let mut next = || {
