@@ -151,6 +151,15 @@ impl Rule {
     }
 }
 
+/// Whether any flag of `mask` is set. An OR over all of them rather than a
+/// search that stops at the first: a machine's few actions are read with
+/// no branch per flag (the early exit mispredicted in the planner's
+/// look-ahead, where the rules run most).
+#[inline]
+fn any_allowed(mask: &[bool]) -> bool {
+    mask.iter().fold(false, |any, &ok| any | ok)
+}
+
 /// Best task on machine `j` under the backlog rule, if any is feasible.
 fn best_on_machine<S: RuleInput + ?Sized>(sim: &S, j: usize, mask: &[bool]) -> Option<usize> {
     let line = sim.line();
@@ -194,7 +203,7 @@ pub(crate) fn workcenter_pick<S: RuleInput + ?Sized>(
     // the lower robot.
     let mut best: Option<((f64, f64, f64), usize, usize)> = None;
     for j in 0..line.n_machines() {
-        if !mask[j * lp1..(j + 1) * lp1].iter().any(|&ok| ok) {
+        if !any_allowed(&mask[j * lp1..(j + 1) * lp1]) {
             continue;
         }
         let Some(a) = best_on_machine(sim, j, mask) else {
@@ -313,7 +322,7 @@ impl Rule {
         let pos = ps.robot_machine[robot] as f64;
         let mut best: Option<((f64, f64, f64), usize)> = None;
         for j in 0..line.n_machines() {
-            if !mask[j * lp1..(j + 1) * lp1].iter().any(|&ok| ok) {
+            if !any_allowed(&mask[j * lp1..(j + 1) * lp1]) {
                 continue;
             }
             let ready = sim.ready_since(j);
