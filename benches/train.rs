@@ -3,7 +3,8 @@
 //! 10-machine, 6-robot random line (one update = critic and actor steps of every agent and the soft
 //! updates of their targets, on one minibatch), and the critics' step alone
 //! (forward, backward, Adam) on the case study, to set beside
-//! `benches/critic_step_numpy.py`. `modified-maddpg-shared-critic` is
+//! `benches/critic_step_numpy.py` (`benches/critic_step_paired.py` runs
+//! the two in alternating rounds of one run). `modified-maddpg-shared-critic` is
 //! modified MADDPG with one critic for every robot
 //! (`HyperParams::shared_critic`).
 //! Run: `cargo bench --bench train`.
