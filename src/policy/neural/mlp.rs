@@ -237,6 +237,16 @@ impl Mlp {
 mod tests {
     use super::*;
 
+    /// The network of `(n_out, n_in, weight [out, in], bias)` layers.
+    fn mlp_of(layers: &[(usize, usize, Vec<f32>, Vec<f32>)]) -> Mlp {
+        Mlp::new(
+            layers
+                .iter()
+                .map(|(o, i, w, b)| Layer::from_out_in(*o, *i, w, b.clone()))
+                .collect(),
+        )
+    }
+
     /// The textbook matrix-vector product, for comparison.
     fn naive(weights: &[(usize, usize, Vec<f32>, Vec<f32>)], x: &[f32]) -> Vec<f32> {
         let mut v = x.to_vec();
@@ -267,12 +277,7 @@ mod tests {
             let b: Vec<f32> = (0..o).map(|_| next()).collect();
             weights.push((o, i, wt, b));
         }
-        let mlp = Mlp::new(
-            weights
-                .iter()
-                .map(|(o, i, w, b)| Layer::from_out_in(*o, *i, w, b.clone()))
-                .collect(),
-        );
+        let mlp = mlp_of(&weights);
         let x: Vec<f32> = (0..sizes[0])
             .map(|k| if k % 3 == 0 { 0.0 } else { next() })
             .collect();
@@ -370,12 +375,7 @@ mod tests {
                     (o, i, wt, b)
                 })
                 .collect();
-            let mlp = Mlp::new(
-                layers
-                    .iter()
-                    .map(|(o, i, w, b)| Layer::from_out_in(*o, *i, w, b.clone()))
-                    .collect(),
-            );
+            let mlp = mlp_of(&layers);
             let x: Vec<f32> = (0..sizes[0])
                 .map(|k| match k % 4 {
                     0 => 0.0,
