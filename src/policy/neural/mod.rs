@@ -56,16 +56,16 @@ thread_local! {
     };
 }
 
-/// Run `f` with this thread's scratch (grown to `n_f` floats, `n_mask`
-/// flags and `n_nz` indices). Should the scratch be in use already (it
-/// cannot be with the functions of this module, which never nest), fresh
-/// space is used instead.
+/// Run `f` with this thread's scratch, grown to what a decision of the
+/// policy `inner` needs (its floats and forward-pass indices) and `n_mask`
+/// flags. Should the scratch be in use already (it cannot be with the
+/// functions of this module, which never nest), fresh space is used instead.
 fn with_scratch<R>(
-    n_f: usize,
+    inner: &Inner,
     n_mask: usize,
-    n_nz: usize,
     f: impl FnOnce(&mut [f32], &mut [bool], &mut [u32]) -> R,
 ) -> R {
+    let (n_f, n_nz) = (inner.scratch_len, inner.index_len);
     let mut f = Some(f);
     let done = SCRATCH.with(|cell| {
         cell.try_borrow_mut().ok().map(|mut s| {
@@ -302,15 +302,10 @@ impl NeuralPolicy {
                 format!("length {}, the policy has {n_a} actions", out.len()),
             ));
         }
-        with_scratch(
-            self.inner.scratch_len,
-            0,
-            self.inner.index_len,
-            |f, _, nz| {
-                f[..input.len()].copy_from_slice(input);
-                out.copy_from_slice(self.forward_in(robot, 0, f, nz));
-            },
-        );
+        with_scratch(&self.inner, 0, |f, _, nz| {
+            f[..input.len()].copy_from_slice(input);
+            out.copy_from_slice(self.forward_in(robot, 0, f, nz));
+        });
         Ok(())
     }
 
@@ -325,15 +320,10 @@ impl NeuralPolicy {
                 format!("length {}, the policy has {n_a} actions", mask.len()),
             ));
         }
-        Ok(with_scratch(
-            self.inner.scratch_len,
-            0,
-            self.inner.index_len,
-            |f, _, nz| {
-                f[..input.len()].copy_from_slice(input);
-                masked_argmax(self.forward_in(robot, 0, f, nz), mask)
-            },
-        ))
+        Ok(with_scratch(&self.inner, 0, |f, _, nz| {
+            f[..input.len()].copy_from_slice(input);
+            masked_argmax(self.forward_in(robot, 0, f, nz), mask)
+        }))
     }
 
     /// Write this policy's input for `robot` into `out` (`input_len()`).
@@ -380,22 +370,17 @@ impl NeuralPolicy {
         let meta = &self.inner.meta;
         let n_in = meta.mlp_input_len();
         let n_mask = if mask.is_some() { 0 } else { meta.n_actions };
-        with_scratch(
-            self.inner.scratch_len,
-            n_mask,
-            self.inner.index_len,
-            |f, m, nz| {
-                self.build_input(line, state, robot, &mut f[..n_in]);
-                let mask = match mask {
-                    Some(given) => given,
-                    None => {
-                        env::action_mask(line, state, robot, m);
-                        &*m
-                    }
-                };
-                masked_argmax(self.forward_in(robot, 0, f, nz), mask)
-            },
-        )
+        with_scratch(&self.inner, n_mask, |f, m, nz| {
+            self.build_input(line, state, robot, &mut f[..n_in]);
+            let mask = match mask {
+                Some(given) => given,
+                None => {
+                    env::action_mask(line, state, robot, m);
+                    &*m
+                }
+            };
+            masked_argmax(self.forward_in(robot, 0, f, nz), mask)
+        })
     }
 
     /// The action for `robot` in a plant state a gateway reports: checks the
