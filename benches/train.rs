@@ -6,7 +6,8 @@
 //! `benches/critic_step_numpy.py` (`benches/critic_step_paired.py` runs
 //! the two in alternating rounds of one run). `modified-maddpg-shared-critic` is
 //! modified MADDPG with one critic for every robot
-//! (`HyperParams::shared_critic`).
+//! (`HyperParams::shared_critic`), `-shared-actors` with one actor for every
+//! robot (`HyperParams::share_actors`), `-shared-both` with both.
 //! Run: `cargo bench --bench train`.
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
@@ -43,14 +44,34 @@ fn updates(c: &mut Criterion) {
             shared_critic: true,
             ..h.clone()
         };
+        let actors = HyperParams {
+            share_actors: true,
+            ..h.clone()
+        };
+        let both = HyperParams {
+            share_actors: true,
+            ..shared.clone()
+        };
         let runs = Algo::ALL
             .iter()
             .map(|&a| (a, a.name().to_string(), &h))
-            .chain([(
-                Algo::ModifiedMaddpg,
-                "modified-maddpg-shared-critic".to_string(),
-                &shared,
-            )]);
+            .chain([
+                (
+                    Algo::ModifiedMaddpg,
+                    "modified-maddpg-shared-critic".to_string(),
+                    &shared,
+                ),
+                (
+                    Algo::ModifiedMaddpg,
+                    "modified-maddpg-shared-actors".to_string(),
+                    &actors,
+                ),
+                (
+                    Algo::ModifiedMaddpg,
+                    "modified-maddpg-shared-both".to_string(),
+                    &both,
+                ),
+            ]);
         for (algo, name, hp) in runs {
             // Set up only when the benchmark runs (a filter may skip it).
             let mut b = None;

@@ -343,3 +343,79 @@ fn transfer_copies_the_tensors_that_fit() {
         }
     }
 }
+
+/// `--share-actors`: one actor for every robot, written as each robot's
+/// (so the file is the usual per-robot layout), which seeds a line with
+/// another number of robots whole (the observations and actions do not
+/// depend on the robots); algorithms without an actor per robot refuse it.
+#[test]
+fn shared_actors_are_every_robots_and_seed_another_robot_count() {
+    let tensors = |out: &Path| -> Vec<(String, Vec<u8>)> {
+        let bytes = policy_bytes(out);
+        let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+        let mut v: Vec<(String, Vec<u8>)> = st
+            .tensors()
+            .into_iter()
+            .filter(|(n, _)| n.starts_with("actor."))
+            .map(|(n, t)| (n, t.data().to_vec()))
+            .collect();
+        v.sort();
+        v
+    };
+    let same_for_every_robot = |out: &Path, robots: usize| {
+        let t = tensors(out);
+        let of = |k: usize| -> Vec<(String, &Vec<u8>)> {
+            let p = format!("actor.{k}.");
+            t.iter()
+                .filter_map(|(n, d)| Some((n.strip_prefix(&p)?.to_string(), d)))
+                .collect()
+        };
+        assert_eq!(of(0).len(), 6, "three layers, weight and bias");
+        for k in 1..robots {
+            assert_eq!(of(k), of(0), "robot {k}'s actor is not robot 0's");
+        }
+    };
+    let mut o = opts(Algo::ModifiedMaddpg, 2, 4);
+    o.hyper.share_actors = true;
+    let two = tiny(2, 2, "");
+    let src = dir("share-src");
+    run(&two, &o, &src);
+    same_for_every_robot(&src, 2);
+    // Without sharing, the robots' actors differ.
+    let per = dir("share-per");
+    run(&two, &opts(Algo::ModifiedMaddpg, 2, 4), &per);
+    let t = tensors(&per);
+    assert_ne!(t[0].1, t[6].1, "{} against {}", t[0].0, t[6].0);
+    // Three robots from the two-robot policy: every tensor of the one actor.
+    let three = tiny(3, 2, "");
+    let out = dir("share-dst");
+    let mut o3 = opts(Algo::ModifiedMaddpg, 1, 4);
+    o3.hyper.share_actors = true;
+    o3.init = Some(src.clone());
+    let s = run(&three, &o3, &out);
+    let mut got = s.transferred.clone();
+    got.sort();
+    let want: Vec<String> = [
+        "l1.bias",
+        "l1.weight",
+        "l2.bias",
+        "l2.weight",
+        "l3.bias",
+        "l3.weight",
+    ]
+    .iter()
+    .map(|t| format!("actor.0.{t} <- actor.0.{t}"))
+    .collect();
+    assert_eq!(got, want);
+    same_for_every_robot(&out, 3);
+    for algo in [Algo::Ddpg, Algo::Dqn] {
+        let mut o = opts(algo, 1, 4);
+        o.hyper.share_actors = true;
+        let e = train(&two, &o, &dir("share-refused"), &mut |_: &EpisodeReport| {
+            true
+        })
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("share_actors"), "{}: {e}", algo.name());
+    }
+}

@@ -131,6 +131,15 @@ pub struct HyperParams {
     /// (`docs/learning.md`, "Shared critic"). Off by default (the paper has
     /// a critic per robot); other algorithms refuse it.
     pub shared_critic: bool,
+    /// (Modified) MADDPG: one actor for every robot (parameter sharing).
+    /// Robot `k` decides by `mu(o_k)`, its own observation through the one
+    /// network, and the network steps on the sum of every robot's policy
+    /// gradient. The policy file still holds an actor per robot (the same
+    /// tensors for each), so every reader takes it unchanged, and `--init`
+    /// from it gives every robot of a line with another number of robots the
+    /// same actor (`docs/learning.md`, "Shared actors"). Off by default (the
+    /// paper has an actor per robot); other algorithms refuse it.
+    pub share_actors: bool,
 }
 
 impl Default for HyperParams {
@@ -167,12 +176,13 @@ impl Default for HyperParams {
             wait_hold: 0.0,
             n_step: 1,
             shared_critic: false,
+            share_actors: false,
         }
     }
 }
 
 /// Every key [`HyperParams::set`] accepts.
-pub const KEYS: [&str; 31] = [
+pub const KEYS: [&str; 32] = [
     "hidden",
     "demand_hidden",
     "gamma",
@@ -204,6 +214,7 @@ pub const KEYS: [&str; 31] = [
     "wait_hold",
     "n_step",
     "shared_critic",
+    "share_actors",
 ];
 
 fn bad(name: &str, message: impl Into<String>) -> Error {
@@ -275,6 +286,11 @@ impl HyperParams {
             }
             "shared_critic" => {
                 self.shared_critic = v
+                    .as_bool()
+                    .ok_or_else(|| bad(label, format!("expected true or false, found {v}")))?
+            }
+            "share_actors" => {
+                self.share_actors = v
                     .as_bool()
                     .ok_or_else(|| bad(label, format!("expected true or false, found {v}")))?
             }

@@ -34,6 +34,13 @@
 //! (its target values and forward pass on the two threads), then each
 //! group's actors step through it, robot `k` through its own action slot;
 //! the groups then hold actors only.
+//!
+//! With `HyperParams::share_actors` every robot's actor is one network
+//! (parameter sharing): each group holds a copy of it, stacked once, whose
+//! batch is all of the group's robots' rows; an update sums the groups'
+//! gradients (in group order) and every group steps its copy on that sum,
+//! so the copies stay the same bits. The policy file holds the network as
+//! every robot's actor.
 
 use super::agent::{argmax3, imitating, pick, stack3, Dims, Learner, Losses, Shape};
 use super::hyper::HyperParams;
@@ -282,6 +289,9 @@ struct CriticView<'a> {
 struct Group {
     k0: usize,
     c: usize,
+    /// One actor for the group's robots (`HyperParams::share_actors`): a
+    /// stack of one network.
+    shares_actor: bool,
     actors: SMlp,
     target_actors: SMlp,
     actor_opt: Adam,
@@ -327,12 +337,18 @@ impl Group {
         dims: Dims,
         h: &HyperParams,
     ) -> CResult<Group> {
-        let actors = SMlp::from_draws(actor_draws)?;
         let c = actor_draws.len();
+        // A shared actor: the first draw, robot 0's (the others are drawn
+        // all the same, so the critics start as without sharing).
+        let actors = SMlp::from_draws(if h.share_actors {
+            &actor_draws[..1]
+        } else {
+            actor_draws
+        })?;
         let actor_opt = Adam::new(
             &format!("actors{tag}"),
             actors.opt_parts(),
-            c,
+            actors.agents(),
             h.actor_lr,
             h.grad_clip,
         );
@@ -342,11 +358,21 @@ impl Group {
         Ok(Group {
             k0,
             c,
+            shares_actor: h.share_actors,
             target_actors: actors.deep_clone()?,
             actors,
             actor_opt,
             critics,
         })
+    }
+
+    /// The index in the actors' stack of the group's `k`-th robot.
+    fn actor_index(&self, k: usize) -> usize {
+        if self.shares_actor {
+            0
+        } else {
+            k
+        }
     }
 
     /// This group's slice of per-robot batch columns.
@@ -534,10 +560,16 @@ impl Maddpg {
                 } else {
                     format!(".g{g}")
                 };
+                // A shared actor starts as robot 0's in every group.
+                let draws = if h.share_actors {
+                    Cow::Owned(vec![actor_draws[0].clone(); c])
+                } else {
+                    Cow::Borrowed(&actor_draws[k0..k0 + c])
+                };
                 Group::new(
                     &tag,
                     k0,
-                    &actor_draws[k0..k0 + c],
+                    &draws,
                     (!h.shared_critic).then(|| &critic_draws[k0..k0 + c]),
                     n_x,
                     dims,
@@ -640,7 +672,7 @@ impl Learner for Maddpg {
         let o = self.dims.o;
         let (g, k) = self.group_of(robot);
         g.actors
-            .forward_one(k, &obs_all[robot * o..(robot + 1) * o])
+            .forward_one(g.actor_index(k), &obs_all[robot * o..(robot + 1) * o])
     }
 
     fn target_actions(&self, b: &Batch) -> CResult<Vec<Vec<usize>>> {
@@ -670,6 +702,61 @@ impl Learner for Maddpg {
         };
         let first = |g: &Group| g.target_actions(b, dm);
         let k = dm.k as f32;
+        if self.h.share_actors {
+            // The critics step as without sharing, and every group's actor
+            // copy takes the gradients of its robots; then the one actor's
+            // gradient is the groups' sum (in group order), and every group
+            // steps its copy on it.
+            let pool = self.pool.as_ref();
+            let (critic, outs) = match self.shared_critic.as_mut() {
+                None => {
+                    let outs = each_group2(&mut self.groups, pool, first, |g, acts| {
+                        let next_acts: Vec<Vec<usize>> = acts.iter().flatten().cloned().collect();
+                        let critic = g.own_critics()?.step(b, &inp, &next_acts, scale, None)?;
+                        let noise = noise_of(g);
+                        let critics = g.critics.as_ref().expect("own critics");
+                        let view = critics.own_view(b, &inp, g.k0)?;
+                        let (actor, grads) = g.actor_grads(b, view, &noise, dm, h)?;
+                        Ok((critic, actor, grads))
+                    })?;
+                    (outs.iter().map(|o| o.0).sum::<f32>() / k, outs)
+                }
+                Some(shared) => {
+                    let acts = each_group(&mut self.groups, pool, |g| first(g))?;
+                    let next_acts: Vec<Vec<usize>> = acts.into_iter().flatten().collect();
+                    let critic = shared.step(b, &inp, &next_acts, scale, pool)?;
+                    let base = shared.net.first.pre(&inp.x, &[], |_, _| true)?;
+                    let zd = shared.net.demand_pre(&inp.d)?;
+                    let shared = &*shared;
+                    let outs = each_group(&mut self.groups, pool, |g| {
+                        let view = shared.shared_view(b, &base, zd.as_deref(), g.k0, g.c)?;
+                        let noise = noise_of(g);
+                        let (actor, grads) = g.actor_grads(b, view, &noise, dm, h)?;
+                        Ok((0.0, actor, grads))
+                    })?;
+                    (critic, outs)
+                }
+            };
+            let mut total = outs[0].2.clone();
+            for o in &outs[1..] {
+                for ((tw, tb), (w, bb)) in total.iter_mut().zip(&o.2) {
+                    tw.iter_mut().zip(w).for_each(|(t, v)| *t += v);
+                    tb.iter_mut().zip(bb).for_each(|(t, v)| *t += v);
+                }
+            }
+            let total = &total;
+            each_group(&mut self.groups, pool, |g| {
+                g.step_actors(total)?;
+                g.soft_update(h.tau)
+            })?;
+            if let Some(c) = &self.shared_critic {
+                c.soft_update(h.tau)?;
+            }
+            return Ok(Losses {
+                critic,
+                actor: outs.iter().map(|o| o.1).sum::<f32>() / k,
+            });
+        }
         let Some(shared) = self.shared_critic.as_mut() else {
             // Every group steps its own critics, then its actors.
             let losses = each_group2(&mut self.groups, self.pool.as_ref(), first, |g, acts| {
@@ -732,7 +819,7 @@ impl Learner for Maddpg {
             .flat_map(|k| {
                 let (g, kk) = self.group_of(k);
                 g.actors
-                    .export(kk, &format!("actor.{k}"))
+                    .export(g.actor_index(kk), &format!("actor.{k}"))
                     .expect("the actors' stacks hold every agent")
             })
             .collect()
@@ -743,6 +830,16 @@ impl Learner for Maddpg {
             return Ok(false);
         };
         match k.parse::<usize>() {
+            // One actor for every robot: robot 0's tensors set it (in every
+            // group's copy); the other robots' are not taken.
+            Ok(0) if self.h.share_actors => {
+                let mut found = true;
+                for g in &self.groups {
+                    found &= g.actors.import(0, tail, data)?;
+                }
+                Ok(found)
+            }
+            Ok(_) if self.h.share_actors => Ok(false),
             Ok(k) if k < self.dims.k => {
                 let (g, kk) = self.group_of(k);
                 g.actors.import(kk, tail, data)
@@ -882,11 +979,18 @@ mod tests {
     #[test]
     fn groups_on_threads_give_the_same_weights_as_in_turn() {
         let dims = DIMS;
-        for (modified, shared_critic) in [(true, false), (false, false), (true, true)] {
+        for (modified, shared_critic, share_actors) in [
+            (true, false, false),
+            (false, false, false),
+            (true, true, false),
+            (true, false, true),
+            (false, true, true),
+        ] {
             let h = HyperParams {
                 hidden: vec![16, 16],
                 demand_hidden: 8,
                 shared_critic,
+                share_actors,
                 ..HyperParams::default()
             };
             let mut data = ChaCha8Rng::seed_from_u64(9);
@@ -931,8 +1035,23 @@ mod tests {
             let (_, in_turn, r2) = run(false);
             assert_eq!(
                 threaded, in_turn,
-                "modified = {modified}, shared {shared_critic}"
+                "modified = {modified}, shared {shared_critic}, share_actors {share_actors}"
             );
+            if share_actors {
+                // Every group's copy of the one actor is the same bits.
+                let copies = |what: &str| -> Vec<&Vec<f32>> {
+                    threaded
+                        .iter()
+                        .filter(|(n, _)| n.contains(what))
+                        .map(|(_, v)| v)
+                        .collect()
+                };
+                for what in [".actor.l1.w", ".actor.l3.b", ".target_actor.l2.w"] {
+                    let c = copies(what);
+                    assert_eq!(c.len(), GROUPS, "{what}");
+                    assert_eq!(c[0], c[1], "{what} differs between the groups");
+                }
+            }
             assert_eq!(r1, r2, "the update draws the same noise");
             let mut critics = 0;
             for ((name, a), b) in threaded.iter().zip(&before) {
@@ -1014,6 +1133,142 @@ mod tests {
                 }
                 assert!(moved > 100, "the gradient is mostly zero: {moved}");
             }
+        }
+    }
+
+    /// One actor shared by every robot steps on the sum of the robots'
+    /// gradients: started from the same actor, the gradients of a learner
+    /// with an actor per robot, summed over the robots, are the shared
+    /// actor's (to rounding), with per-robot critics and a shared one.
+    #[test]
+    fn a_shared_actor_takes_the_sum_of_every_robots_gradient() {
+        let dims = DIMS;
+        for (modified, shared_critic) in [(true, false), (false, false), (true, true)] {
+            let h = |share_actors| HyperParams {
+                hidden: vec![16, 12],
+                demand_hidden: 8,
+                shared_critic,
+                share_actors,
+                gumbel_temp: 0.7,
+                ..HyperParams::default()
+            };
+            let mut data = ChaCha8Rng::seed_from_u64(41);
+            let b = random_batch(dims, 40, &mut data);
+            let new = |share| {
+                Maddpg::new(
+                    dims,
+                    &[1, 4],
+                    modified,
+                    &h(share),
+                    &mut ChaCha8Rng::seed_from_u64(12),
+                )
+                .unwrap()
+            };
+            let (shared, mut per) = (new(true), new(false));
+            // Every robot of `per` gets robot 0's actor, the shared one.
+            let robot0: Vec<(String, Vec<f32>)> = per
+                .actor_params()
+                .into_iter()
+                .filter(|(n, _)| n.starts_with("actor.0."))
+                .map(|(n, v)| (n, values(&v).unwrap()))
+                .collect();
+            for k in 1..dims.k {
+                for (n, v) in &robot0 {
+                    let name = n.replacen("actor.0.", &format!("actor.{k}."), 1);
+                    assert!(per.set_actor_param(&name, v).unwrap(), "{name}");
+                }
+            }
+            let noise = gumbel(dims.k * b.n * dims.a, &mut data);
+            let grads_of = |m: &Maddpg| -> (f32, Vec<Vec<f32>>) {
+                let inp = m.inputs(&b).unwrap();
+                let base = m.shared_critic.as_ref().map(|s| {
+                    (
+                        s.net.first.pre(&inp.x, &[], |_, _| true).unwrap(),
+                        s.net.demand_pre(&inp.d).unwrap(),
+                    )
+                });
+                let per_net = b.n * dims.a;
+                let mut loss = 0.0;
+                // Per layer, w then b, summed over the stacked networks
+                // and the groups.
+                let mut sum: Vec<Vec<f32>> = Vec::new();
+                for g in &m.groups {
+                    let view = match (&m.shared_critic, &base) {
+                        (Some(s), Some((x0, zd))) => {
+                            s.shared_view(&b, x0, zd.as_deref(), g.k0, g.c).unwrap()
+                        }
+                        _ => g
+                            .critics
+                            .as_ref()
+                            .unwrap()
+                            .own_view(&b, &inp, g.k0)
+                            .unwrap(),
+                    };
+                    let nz = &noise[g.k0 * per_net..(g.k0 + g.c) * per_net];
+                    let (l, grads) = g.actor_grads(&b, view, nz, dims, &h(false)).unwrap();
+                    loss += l;
+                    let flat: Vec<&Vec<f32>> = grads.iter().flat_map(|(w, b)| [w, b]).collect();
+                    if sum.is_empty() {
+                        sum = flat
+                            .iter()
+                            .map(|t| vec![0.0; t.len() / g.actors.agents()])
+                            .collect();
+                    }
+                    for (s, t) in sum.iter_mut().zip(flat) {
+                        for blk in t.chunks_exact(s.len()) {
+                            s.iter_mut().zip(blk).for_each(|(a, v)| *a += v);
+                        }
+                    }
+                }
+                (loss, sum)
+            };
+            let (ls, gs) = grads_of(&shared);
+            let (lp, gp) = grads_of(&per);
+            assert!(
+                (ls - lp).abs() <= 1e-5 * lp.abs().max(1.0),
+                "loss {ls} against {lp}"
+            );
+            let mut moved = 0;
+            for (x, y) in gs.iter().flatten().zip(gp.iter().flatten()) {
+                assert!(
+                    (x - y).abs() <= 1e-5 + 1e-4 * y.abs(),
+                    "gradient {x} against {y} (modified {modified}, shared critic {shared_critic})"
+                );
+                moved += usize::from(*y != 0.0);
+            }
+            assert!(moved > 100, "the gradient is mostly zero: {moved}");
+        }
+    }
+
+    /// A shared-actor learner writes the one actor as every robot's, and
+    /// takes only robot 0's tensors (into every group's copy).
+    #[test]
+    fn a_shared_actor_is_every_robots_actor_in_the_policy() {
+        let h = HyperParams {
+            hidden: vec![16, 12],
+            share_actors: true,
+            ..HyperParams::default()
+        };
+        let mut m =
+            Maddpg::new(DIMS, &[1, 4], true, &h, &mut ChaCha8Rng::seed_from_u64(3)).unwrap();
+        let of = |m: &Maddpg, k: usize| -> Vec<Vec<f32>> {
+            m.actor_params()
+                .into_iter()
+                .filter(|(n, _)| n.starts_with(&format!("actor.{k}.")))
+                .map(|(_, v)| values(&v).unwrap())
+                .collect()
+        };
+        let l1 = of(&m, 0)[0].len();
+        assert!(!m
+            .set_actor_param("actor.2.l1.weight", &vec![0.5; l1])
+            .unwrap());
+        assert!(m
+            .set_actor_param("actor.0.l1.weight", &vec![0.25; l1])
+            .unwrap());
+        let a0 = of(&m, 0);
+        assert!(a0[0].iter().all(|&v| v == 0.25));
+        for k in 1..DIMS.k {
+            assert_eq!(of(&m, k), a0, "robot {k}'s actor");
         }
     }
 

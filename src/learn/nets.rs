@@ -346,17 +346,35 @@ impl SMlp {
         Ok(h)
     }
 
+    /// How many agents' networks the stack holds.
+    pub(crate) fn agents(&self) -> usize {
+        self.layers[0].w.dims()[0]
+    }
+
     /// `x [c, n, in] -> [c, n, out]` with every weight constant and no
-    /// autograd (targets).
+    /// autograd (targets). A stack of one network applied to `c > 1`
+    /// agents (shared actors) takes their rows as one batch of `c * n`.
     pub(crate) fn forward_plain(&self, x: &Tensor) -> CResult<Tensor> {
-        let (c, n, _) = x.dims3()?;
-        let mut h = x.clone();
+        let (c, n, i0) = x.dims3()?;
+        let (kc, rows) = self.batch_of(c, n)?;
+        let mut h = x.reshape((kc, rows, i0))?;
         let last = self.layers.len() - 1;
         for (i, l) in self.layers.iter().enumerate() {
             let v = l.forward_plain(&h, i < last)?;
-            h = Tensor::from_vec(v, (c, n, l.n_out), &Device::Cpu)?;
+            h = Tensor::from_vec(v, (kc, rows, l.n_out), &Device::Cpu)?;
         }
-        Ok(h)
+        h.reshape((c, n, self.layers[last].n_out))
+    }
+
+    /// `(stacked networks, rows each)` for the rows of `c` agents of `n`
+    /// rows: `(c, n)` for a network per agent, `(1, c * n)` for one
+    /// network shared by them.
+    pub(crate) fn batch_of(&self, c: usize, n: usize) -> CResult<(usize, usize)> {
+        match self.agents() {
+            k if k == c => Ok((c, n)),
+            1 => Ok((1, c * n)),
+            k => bail!("a stack of {k} networks applied to {c} agents"),
+        }
     }
 
     /// Agent `k`'s output for one input, in plain Rust (the decision path of

@@ -34,11 +34,14 @@ fn small() -> HyperParams {
     }
 }
 
-/// Every algorithm, and modified MADDPG with one critic for every robot:
-/// `(algo, shared_critic)`.
-fn variants() -> Vec<(Algo, bool)> {
-    let mut v: Vec<(Algo, bool)> = Algo::ALL.iter().map(|&a| (a, false)).collect();
-    v.push((Algo::ModifiedMaddpg, true));
+/// Every algorithm, and modified MADDPG with one critic for every robot,
+/// with one actor for every robot, and with both:
+/// `(algo, shared_critic, share_actors)`.
+fn variants() -> Vec<(Algo, bool, bool)> {
+    let mut v: Vec<(Algo, bool, bool)> = Algo::ALL.iter().map(|&a| (a, false, false)).collect();
+    v.push((Algo::ModifiedMaddpg, true, false));
+    v.push((Algo::ModifiedMaddpg, false, true));
+    v.push((Algo::Maddpg, true, true));
     v
 }
 
@@ -88,13 +91,14 @@ fn behaviour_and_target_actions_never_break_the_mask() {
 #[test]
 fn critic_loss_falls_on_a_fixed_batch() {
     let line = short_case();
-    for (algo, shared_critic) in variants() {
+    for (algo, shared_critic, share_actors) in variants() {
         // Slow targets, so that the regression problem barely moves.
         let h = HyperParams {
             warmup: 1_000_000,
             tau: 0.001,
             reward_scale: 0.1,
             shared_critic,
+            share_actors,
             ..small()
         };
         let mut t = Trainer::new(&line, algo, ObsLayout::Extended, &h, 5).unwrap();
@@ -118,7 +122,7 @@ fn critic_loss_falls_on_a_fixed_batch() {
 #[test]
 fn the_actor_moves_through_the_critic() {
     let line = short_case();
-    for (algo, shared_critic) in variants() {
+    for (algo, shared_critic, share_actors) in variants() {
         // No logit penalty and no imitation: any movement comes from the
         // critic's gradient.
         let h = HyperParams {
@@ -126,6 +130,7 @@ fn the_actor_moves_through_the_critic() {
             actor_reg: 0.0,
             bc_weight: 0.0,
             shared_critic,
+            share_actors,
             ..small()
         };
         let mut t = Trainer::new(&line, algo, ObsLayout::Extended, &h, 8).unwrap();

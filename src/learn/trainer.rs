@@ -487,6 +487,15 @@ impl Trainer {
                 ),
             });
         }
+        if h.share_actors && !matches!(algo, Algo::Maddpg | Algo::ModifiedMaddpg) {
+            return Err(Error::InvalidArgument {
+                name: "share_actors".into(),
+                message: format!(
+                    "applies to maddpg and modified-maddpg (an actor per robot), not to {}",
+                    algo.name()
+                ),
+            });
+        }
         let of = if h.demo == "rollout" {
             crate::policy::rollout::TEACHER_SHIFTS as usize
         } else {
@@ -844,6 +853,9 @@ impl Trainer {
         // existed still resume.
         if h.shared_critic {
             v["shared_critic"] = Value::from(true);
+        }
+        if h.share_actors {
+            v["share_actors"] = Value::from(true);
         }
         v
     }

@@ -128,6 +128,12 @@ pub struct TrainArgs {
     /// robots (docs/learning.md, "Shared critic").
     #[arg(long)]
     pub shared_critic: Option<bool>,
+    /// (Modified) MADDPG: one actor for every robot instead of one per
+    /// robot (true/false): parameter sharing, whose policy also seeds
+    /// (`--init`) lines with another number of robots (docs/learning.md,
+    /// "Shared actors").
+    #[arg(long)]
+    pub share_actors: Option<bool>,
     /// Gradient-norm clip per network, 0 = none.
     #[arg(long)]
     pub grad_clip: Option<f64>,
@@ -177,6 +183,9 @@ impl TrainArgs {
         }
         if let Some(b) = self.shared_critic {
             v.push(("shared_critic", Value::from(b)));
+        }
+        if let Some(b) = self.share_actors {
+            v.push(("share_actors", Value::from(b)));
         }
         if let Some(d) = &self.demo {
             v.push(("demo", Value::from(d.clone())));
@@ -263,6 +272,7 @@ pub fn hyper_defaults() -> Vec<(&'static str, String)> {
         ("shaping", h.shaping.to_string()),
         ("allow_idle", (!h.no_idle).to_string()),
         ("shared_critic", h.shared_critic.to_string()),
+        ("share_actors", h.share_actors.to_string()),
         ("grad_clip", h.grad_clip.to_string()),
         ("actor_reg", h.actor_reg.to_string()),
         ("checkpoint_every", h.checkpoint_every.to_string()),

@@ -65,17 +65,22 @@ pub(crate) fn actor_loss_grads(
     b: &ActorBatch,
     t: ActorTerms,
 ) -> CResult<(f32, Vec<(Vec<f32>, Vec<f32>)>)> {
-    let (c, n, _) = b.obs.dims3()?;
+    let (c, n, o) = b.obs.dims3()?;
     let a = actors.layers.last().expect("an actor has layers").n_out;
     let cpu = &Device::Cpu;
+    // The actors' batch: `kc` networks of `rows` rows each, `(c, n)` with
+    // an actor per agent, `(1, c * n)` with one actor shared by the `c`
+    // agents (its gradient is then the sum of theirs). The values have the
+    // same layout either way: agent k's rows follow agent k - 1's.
+    let (kc, rows) = actors.batch_of(c, n)?;
     // Actor forward, keeping each layer's input and pre-activation.
-    let mut inputs = vec![b.obs.clone()];
+    let mut inputs = vec![b.obs.reshape((kc, rows, o))?];
     let mut pres: Vec<Vec<f32>> = Vec::with_capacity(actors.layers.len());
     for (i, l) in actors.layers.iter().enumerate() {
         let p = l.forward_plain(&inputs[i], false)?;
         if i + 1 < actors.layers.len() {
             let h: Vec<f32> = p.iter().map(|v| v.max(0.0)).collect();
-            inputs.push(Tensor::from_vec(h, (c, n, l.n_out), cpu)?);
+            inputs.push(Tensor::from_vec(h, (kc, rows, l.n_out), cpu)?);
         }
         pres.push(p);
     }
@@ -213,11 +218,11 @@ pub(crate) fn actor_loss_grads(
     for i in (0..actors.layers.len()).rev() {
         let l = &actors.layers[i];
         let no = l.n_out;
-        let gt = Tensor::from_vec(g, (c, n, no), cpu)?;
+        let gt = Tensor::from_vec(g, (kc, rows, no), cpu)?;
         let gw = read(&inputs[i].transpose(1, 2)?.matmul(&gt)?, <[f32]>::to_vec)?;
-        let mut gb = vec![0.0f32; c * no];
+        let mut gb = vec![0.0f32; kc * no];
         read(&gt, |gv| {
-            for (gbk, gk) in gb.chunks_exact_mut(no).zip(gv.chunks_exact(n * no)) {
+            for (gbk, gk) in gb.chunks_exact_mut(no).zip(gv.chunks_exact(rows * no)) {
                 for row in gk.chunks_exact(no) {
                     for (s, v) in gbk.iter_mut().zip(row) {
                         *s += v;
