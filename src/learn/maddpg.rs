@@ -122,6 +122,42 @@ fn each_group2<P: Send + Sync, R: Send>(
     each_group(groups, pool, |g| then(g, &ps))
 }
 
+/// The gradients `(w, b)` of every layer of a group's actors.
+type Grads = Vec<(Vec<f32>, Vec<f32>)>;
+
+/// One actor for every robot (`HyperParams::share_actors`): the groups'
+/// gradients of their copies of it (`Some` from every group) summed in
+/// group order, then every group's copy and its targets stepped on the
+/// sum, so the copies stay the same bits. Nothing when the groups have
+/// stepped their own actors (`None`).
+fn step_shared_actor(
+    groups: &mut [Group],
+    pool: Option<&rayon::ThreadPool>,
+    grads: impl Iterator<Item = Option<Grads>>,
+    tau: f64,
+) -> CResult<()> {
+    let mut total: Option<Grads> = None;
+    for g in grads.flatten() {
+        match &mut total {
+            None => total = Some(g),
+            Some(t) => {
+                for ((tw, tb), (w, b)) in t.iter_mut().zip(&g) {
+                    tw.iter_mut().zip(w).for_each(|(s, v)| *s += v);
+                    tb.iter_mut().zip(b).for_each(|(s, v)| *s += v);
+                }
+            }
+        }
+    }
+    let Some(total) = total else {
+        return Ok(());
+    };
+    each_group(groups, pool, |g| {
+        g.step_actors(&total)?;
+        g.soft_update(tau)
+    })?;
+    Ok(())
+}
+
 /// Gumbel noise `[c, n, a]` for the feasible actions of `masks` (per agent
 /// `[n, a]`, 1 = feasible), in row-major order; 0 for the others, whose
 /// relaxed action is 0 whatever their noise (their logits carry
@@ -702,78 +738,35 @@ impl Learner for Maddpg {
         };
         let first = |g: &Group| g.target_actions(b, dm);
         let k = dm.k as f32;
-        if self.h.share_actors {
-            // The critics step as without sharing, and every group's actor
-            // copy takes the gradients of its robots; then the one actor's
-            // gradient is the groups' sum (in group order), and every group
-            // steps its copy on it.
-            let pool = self.pool.as_ref();
-            let (critic, outs) = match self.shared_critic.as_mut() {
-                None => {
-                    let outs = each_group2(&mut self.groups, pool, first, |g, acts| {
-                        let next_acts: Vec<Vec<usize>> = acts.iter().flatten().cloned().collect();
-                        let critic = g.own_critics()?.step(b, &inp, &next_acts, scale, None)?;
-                        let noise = noise_of(g);
-                        let critics = g.critics.as_ref().expect("own critics");
-                        let view = critics.own_view(b, &inp, g.k0)?;
-                        let (actor, grads) = g.actor_grads(b, view, &noise, dm, h)?;
-                        Ok((critic, actor, grads))
-                    })?;
-                    (outs.iter().map(|o| o.0).sum::<f32>() / k, outs)
-                }
-                Some(shared) => {
-                    let acts = each_group(&mut self.groups, pool, |g| first(g))?;
-                    let next_acts: Vec<Vec<usize>> = acts.into_iter().flatten().collect();
-                    let critic = shared.step(b, &inp, &next_acts, scale, pool)?;
-                    let base = shared.net.first.pre(&inp.x, &[], |_, _| true)?;
-                    let zd = shared.net.demand_pre(&inp.d)?;
-                    let shared = &*shared;
-                    let outs = each_group(&mut self.groups, pool, |g| {
-                        let view = shared.shared_view(b, &base, zd.as_deref(), g.k0, g.c)?;
-                        let noise = noise_of(g);
-                        let (actor, grads) = g.actor_grads(b, view, &noise, dm, h)?;
-                        Ok((0.0, actor, grads))
-                    })?;
-                    (critic, outs)
-                }
-            };
-            let mut total = outs[0].2.clone();
-            for o in &outs[1..] {
-                for ((tw, tb), (w, bb)) in total.iter_mut().zip(&o.2) {
-                    tw.iter_mut().zip(w).for_each(|(t, v)| *t += v);
-                    tb.iter_mut().zip(bb).for_each(|(t, v)| *t += v);
-                }
+        // A group's actors step on their gradients at once; one actor for
+        // every robot steps on the groups' sum once every group has its
+        // share (`step_shared_actor`).
+        let step_own = |g: &mut Group, grads: Grads| -> CResult<Option<Grads>> {
+            if h.share_actors {
+                return Ok(Some(grads));
             }
-            let total = &total;
-            each_group(&mut self.groups, pool, |g| {
-                g.step_actors(total)?;
-                g.soft_update(h.tau)
-            })?;
-            if let Some(c) = &self.shared_critic {
-                c.soft_update(h.tau)?;
-            }
-            return Ok(Losses {
-                critic,
-                actor: outs.iter().map(|o| o.1).sum::<f32>() / k,
-            });
-        }
+            g.step_actors(&grads)?;
+            g.soft_update(h.tau)?;
+            Ok(None)
+        };
         let Some(shared) = self.shared_critic.as_mut() else {
             // Every group steps its own critics, then its actors.
-            let losses = each_group2(&mut self.groups, self.pool.as_ref(), first, |g, acts| {
+            let outs = each_group2(&mut self.groups, self.pool.as_ref(), first, |g, acts| {
                 let next_acts: Vec<Vec<usize>> = acts.iter().flatten().cloned().collect();
                 let critic = g.own_critics()?.step(b, &inp, &next_acts, scale, None)?;
                 let noise = noise_of(g);
                 let critics = g.critics.as_ref().expect("own critics");
                 let view = critics.own_view(b, &inp, g.k0)?;
                 let (actor, grads) = g.actor_grads(b, view, &noise, dm, h)?;
-                g.step_actors(&grads)?;
-                g.soft_update(h.tau)?;
-                Ok((critic, actor))
+                Ok((critic, actor, step_own(g, grads)?))
             })?;
-            return Ok(Losses {
-                critic: losses.iter().map(|l| l.0).sum::<f32>() / k,
-                actor: losses.iter().map(|l| l.1).sum::<f32>() / k,
-            });
+            let losses = Losses {
+                critic: outs.iter().map(|o| o.0).sum::<f32>() / k,
+                actor: outs.iter().map(|o| o.1).sum::<f32>() / k,
+            };
+            let grads = outs.into_iter().map(|o| o.2);
+            step_shared_actor(&mut self.groups, self.pool.as_ref(), grads, h.tau)?;
+            return Ok(losses);
         };
         // The shared critic steps once on every robot's next actions; then
         // every group's actors step through it.
@@ -783,19 +776,17 @@ impl Learner for Maddpg {
         let base = shared.net.first.pre(&inp.x, &[], |_, _| true)?;
         let zd = shared.net.demand_pre(&inp.d)?;
         let shared = &*shared;
-        let actor = each_group(&mut self.groups, self.pool.as_ref(), |g| {
+        let outs = each_group(&mut self.groups, self.pool.as_ref(), |g| {
             let view = shared.shared_view(b, &base, zd.as_deref(), g.k0, g.c)?;
             let noise = noise_of(g);
             let (loss, grads) = g.actor_grads(b, view, &noise, dm, h)?;
-            g.step_actors(&grads)?;
-            g.soft_update(h.tau)?;
-            Ok(loss)
+            Ok((loss, step_own(g, grads)?))
         })?;
         shared.soft_update(h.tau)?;
-        Ok(Losses {
-            critic,
-            actor: actor.iter().sum::<f32>() / k,
-        })
+        let actor = outs.iter().map(|o| o.0).sum::<f32>() / k;
+        let grads = outs.into_iter().map(|o| o.1);
+        step_shared_actor(&mut self.groups, self.pool.as_ref(), grads, h.tau)?;
+        Ok(Losses { critic, actor })
     }
 
     fn critic_step(&mut self, b: &Batch) -> CResult<f32> {
@@ -1067,6 +1058,25 @@ mod tests {
         }
     }
 
+    /// Every gradient of `got` within `1e-5 + rel |want|` of `want`'s, and
+    /// more than 100 of them nonzero.
+    fn gradients_agree<'a>(
+        got: impl Iterator<Item = &'a f32>,
+        want: impl Iterator<Item = &'a f32>,
+        rel: f32,
+        what: &str,
+    ) {
+        let mut moved = 0;
+        for (x, y) in got.zip(want) {
+            assert!(
+                (x - y).abs() <= 1e-5 + rel * y.abs(),
+                "gradient {x} against {y} ({what})"
+            );
+            moved += usize::from(*y != 0.0);
+        }
+        assert!(moved > 100, "the gradient is mostly zero: {moved} ({what})");
+    }
+
     /// The actors' loss and gradients by hand agree with candle's autograd
     /// of the same loss, with and without the demand layer and imitation.
     #[test]
@@ -1121,17 +1131,14 @@ mod tests {
                     (loss - want_loss).abs() <= 1e-4 * want_loss.abs().max(1.0),
                     "loss {loss} against {want_loss}"
                 );
-                let mut moved = 0;
-                for ((gw, gb), (ww, wb)) in grads.iter().zip(&want) {
-                    for (x, y) in gw.iter().chain(gb).zip(ww.iter().chain(wb)) {
-                        assert!(
-                            (x - y).abs() <= 1e-5 + 1e-3 * y.abs(),
-                            "gradient {x} against {y} (modified {modified}, demo {demo})"
-                        );
-                        moved += usize::from(*y != 0.0);
-                    }
-                }
-                assert!(moved > 100, "the gradient is mostly zero: {moved}");
+                let got = grads.iter().flat_map(|(w, b)| w.iter().chain(b));
+                let want = want.iter().flat_map(|(w, b)| w.iter().chain(b));
+                gradients_agree(
+                    got,
+                    want,
+                    1e-3,
+                    &format!("modified {modified}, demo {demo}"),
+                );
             }
         }
     }
@@ -1228,15 +1235,12 @@ mod tests {
                 (ls - lp).abs() <= 1e-5 * lp.abs().max(1.0),
                 "loss {ls} against {lp}"
             );
-            let mut moved = 0;
-            for (x, y) in gs.iter().flatten().zip(gp.iter().flatten()) {
-                assert!(
-                    (x - y).abs() <= 1e-5 + 1e-4 * y.abs(),
-                    "gradient {x} against {y} (modified {modified}, shared critic {shared_critic})"
-                );
-                moved += usize::from(*y != 0.0);
-            }
-            assert!(moved > 100, "the gradient is mostly zero: {moved}");
+            gradients_agree(
+                gs.iter().flatten(),
+                gp.iter().flatten(),
+                1e-4,
+                &format!("modified {modified}, shared critic {shared_critic}"),
+            );
         }
     }
 
