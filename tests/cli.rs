@@ -1135,6 +1135,7 @@ fn train_help_shows_the_library_defaults() {
         ("--shaping", h.shaping.to_string()),
         ("--allow-idle", (!h.no_idle).to_string()),
         ("--shared-critic", h.shared_critic.to_string()),
+        ("--share-actors", h.share_actors.to_string()),
         ("--grad-clip", h.grad_clip.to_string()),
         ("--actor-reg", h.actor_reg.to_string()),
         ("--checkpoint-every", h.checkpoint_every.to_string()),
