@@ -85,6 +85,10 @@ pub struct Epoch<'a> {
     sim: &'a mut Sim,
     mask: &'a mut Vec<bool>,
     strict: bool,
+    /// `mask` is the mask of a robot that awaits, written by `view` on the
+    /// current state (no assignment since): for every robot that awaits,
+    /// its flags say which actions are feasible.
+    fresh: bool,
 }
 
 impl<'a> Epoch<'a> {
@@ -96,6 +100,7 @@ impl<'a> Epoch<'a> {
             sim,
             mask,
             strict: true,
+            fresh: false,
         }
     }
     /// As [`strict`](Epoch::strict), but an infeasible assignment becomes a
@@ -113,6 +118,7 @@ impl<'a> Epoch<'a> {
     /// not pending or has been assigned).
     pub fn view(&mut self, robot: usize) -> (&Sim, &[bool]) {
         self.sim.action_mask(robot, self.mask);
+        self.fresh = self.sim.awaits(robot);
         (self.sim, self.mask)
     }
     /// Whether `robot` is pending and not yet assigned.
@@ -123,7 +129,13 @@ impl<'a> Epoch<'a> {
     /// place of an infeasible action when lenient).
     pub fn assign(&mut self, robot: usize, action: usize) -> Result<usize> {
         if self.strict {
+            self.fresh = false;
             self.sim.act(robot, action).map(|()| action)
+        } else if std::mem::take(&mut self.fresh) {
+            // The mask of the last view holds for this state and for every
+            // robot that awaits: no second check of the action.
+            let feasible = self.mask.get(action).copied().unwrap_or(false);
+            Ok(self.sim.act_masked(robot, action, feasible))
         } else {
             Ok(self.sim.act_or_wait(robot, action))
         }

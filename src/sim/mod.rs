@@ -46,6 +46,16 @@ use trace::Recorder;
 
 const INF: f64 = f64::INFINITY;
 
+/// The bits `0 .. n` set (`n <= 64`).
+#[inline]
+fn bits_below(n: usize) -> u64 {
+    if n >= 64 {
+        u64::MAX
+    } else {
+        (1u64 << n) - 1
+    }
+}
+
 /// The events one episode may handle unless [`Sim::set_event_budget`] says
 /// otherwise: twice the most a valid line may need by the validation's
 /// estimate (`config::MAX_EPISODE_EVENTS`, 5e7), so a valid line never
@@ -178,9 +188,16 @@ pub struct Sim {
     events: u64,
     // The epoch.
     pending: Vec<u32>,
-    acted: Vec<bool>,
-    /// Per robot: pending and not yet acted in this epoch ([`Sim::awaits`]).
-    waiting: Vec<bool>,
+    /// Bit `r`: robot `r` has acted in this epoch.
+    acted: u64,
+    /// Bit `r`: robot `r` is pending and has not acted yet in this epoch
+    /// ([`Sim::awaits`]).
+    waiting: u64,
+    /// Bit `r`: robot `r` is idle (`robot_busy[r] == 0`), kept with it so
+    /// that an epoch opens and checks for idle robots without a scan.
+    idle: u64,
+    /// Bit `j` for every machine `j` (at most 64).
+    machines_mask: u64,
     /// Per robot: the action applied in this epoch (wait until it acts).
     epoch_action: Vec<u32>,
     /// Decision epochs opened so far in the episode.
@@ -267,8 +284,10 @@ impl Sim {
             decisions: 0,
             events: 0,
             pending: Vec::with_capacity(n),
-            acted: vec![false; n],
-            waiting: vec![false; n],
+            acted: 0,
+            waiting: 0,
+            idle: 0,
+            machines_mask: bits_below(m),
             epoch_action: vec![0; n],
             epochs: 0,
             trace: Recorder(None),
@@ -328,9 +347,10 @@ impl Sim {
             self.times[self.travels + r] = INF;
             self.robot_busy_s[r] = 0.0;
             self.robot_travel_s[r] = 0.0;
-            self.acted[r] = false;
-            self.waiting[r] = false;
         }
+        self.acted = 0;
+        self.waiting = 0;
+        self.idle = bits_below(line.n_robots());
         self.demand.fill(0.0);
         self.produced.fill(0.0);
         // `released` counts parts that entered the line: the initial ones
@@ -388,7 +408,8 @@ impl Sim {
     /// called this does not know the episode's real future. Deterministic
     /// demand has no random future and is left as it is.
     pub fn resample_future(&mut self, seed: u64) {
-        let line = self.line.clone();
+        let line = &*self.line;
+        let poisson = line.demand.process == DemandProcess::Poisson;
         for j in 0..line.n_machines() {
             self.fail_rng[j] = Stream::new(seed, rng::machine_stream(j));
             let mc = &line.machines[j];
@@ -402,7 +423,7 @@ impl Sim {
             };
         }
         self.demand_rng = Stream::new(seed, rng::DEMAND_STREAM);
-        if line.demand.process == DemandProcess::Poisson {
+        if poisson {
             self.schedule_order();
         }
     }
@@ -464,6 +485,8 @@ impl Sim {
             pending,
             acted,
             waiting,
+            idle,
+            machines_mask,
             epoch_action,
             epochs,
             event_budget,
@@ -502,7 +525,7 @@ impl Sim {
     }
     /// Whether `robot` is pending and has not acted yet in this epoch.
     pub fn awaits(&self, robot: usize) -> bool {
-        self.waiting.get(robot).copied().unwrap_or(false)
+        robot < 64 && self.waiting >> robot & 1 == 1
     }
     /// The actions applied in this epoch so far, per robot (wait for a robot
     /// that has not acted or is not pending): the epoch's joint assignment
@@ -776,7 +799,7 @@ impl Sim {
             return Err(Error::Infeasible {
                 robot,
                 action,
-                reason: if self.acted[robot] {
+                reason: if robot < 64 && self.acted >> robot & 1 == 1 {
                     "the robot has already acted in this epoch".into()
                 } else {
                     "the robot is not waiting for a decision".into()
@@ -813,6 +836,31 @@ impl Sim {
         }
     }
 
+    /// As [`act_or_wait`](Sim::act_or_wait), for a caller that has read
+    /// the action's flag in a mask [`action_mask`](Sim::action_mask) wrote
+    /// for this state and for a robot that awaits (the mask is the same
+    /// for every robot that awaits): `feasible` is that flag, so the action
+    /// is not checked again. [`crate::policy::Epoch`] assigns this way.
+    pub(crate) fn act_masked(&mut self, robot: usize, action: usize, feasible: bool) -> usize {
+        let wait = self.line.n_actions() - 1;
+        if robot >= self.line.n_robots() || self.done || !self.awaits(robot) {
+            return wait;
+        }
+        match Action::decode(&self.line, action) {
+            Some(a) if feasible => {
+                debug_assert!(
+                    env::infeasibility(&self.line, &self.plant_state(), robot, a).is_none()
+                );
+                self.apply_dispatch(robot, a);
+                action
+            }
+            _ => {
+                self.apply_dispatch(robot, Action::Wait);
+                wait
+            }
+        }
+    }
+
     /// [`apply`](Sim::apply), recording or not: the one branch on the
     /// recorder per decision; below it the code is compiled twice, and the
     /// copy without a trace has no trace code at all.
@@ -826,8 +874,8 @@ impl Sim {
     }
 
     fn apply<const T: bool>(&mut self, robot: usize, a: Action) {
-        self.acted[robot] = true;
-        self.waiting[robot] = false;
+        self.acted |= 1 << robot;
+        self.waiting &= !(1 << robot);
         self.decisions += 1;
         self.epoch_action[robot] = a.encode(&self.line) as u32;
         if T {
@@ -837,7 +885,9 @@ impl Sim {
             Action::Wait => return,
             Action::Task { machine, load } => (machine, load),
         };
-        let line = self.line.clone();
+        // A borrow of the field, not a clone of the `Arc` (an atomic
+        // increment and decrement per decision).
+        let line = &*self.line;
         let n_l = line.n_products();
         self.ms[j].assigned = 1;
         self.task_robot[j] = robot as u32;
@@ -846,7 +896,11 @@ impl Sim {
         if self.ms[j].finished == 1 {
             if let Dest::Buffer(b) = line.dest(self.ms[j].product as usize, j) {
                 self.buf_free[b] -= 1;
-                self.dirty |= self.feeders[b];
+                // The other feeders' statuses read only whether the buffer
+                // has a free slot (blocked or not).
+                if self.buf_free[b] == 0 {
+                    self.dirty |= self.feeders[b];
+                }
             }
         }
         if let Some(l) = load {
@@ -858,6 +912,7 @@ impl Sim {
             }
         }
         self.robot_busy[robot] = 1;
+        self.idle &= !(1 << robot);
         self.robot_busy_since[robot] = self.t;
         self.robot_task[robot] = j as u32;
         let dist =
@@ -954,22 +1009,22 @@ impl Sim {
     fn open_epoch(&mut self) {
         self.epochs += 1;
         self.pending.clear();
-        self.acted.fill(false);
-        self.waiting.fill(false);
+        self.acted = 0;
+        self.waiting = 0;
         self.epoch_action.fill((self.line.n_actions() - 1) as u32);
         if self.done {
             return;
         }
-        for r in 0..self.line.n_robots() {
-            if self.robot_busy[r] == 0 {
-                self.pending.push(r as u32);
-                self.waiting[r] = true;
-            }
+        let mut idle = self.idle;
+        while idle != 0 {
+            self.pending.push(idle.trailing_zeros());
+            idle &= idle - 1;
         }
+        self.waiting = self.idle;
     }
 
     fn epoch_ready(&self) -> bool {
-        self.task_bits != 0 && self.robot_busy.contains(&0)
+        self.task_bits != 0 && self.idle != 0
     }
 
     /// The next event. Simultaneous events happen in this order: operation
@@ -1022,7 +1077,7 @@ impl Sim {
     }
 
     fn refresh_dirty(&mut self) {
-        let mut dirty = std::mem::take(&mut self.dirty) & self.all_machines();
+        let mut dirty = std::mem::take(&mut self.dirty) & self.machines_mask;
         let bottleneck = self.line.bottleneck;
         while dirty != 0 {
             let j = dirty.trailing_zeros() as usize;
@@ -1048,14 +1103,6 @@ impl Sim {
                 self.status_since[j] = self.t;
                 self.status[j] = status;
             }
-        }
-    }
-
-    fn all_machines(&self) -> u64 {
-        if self.ms.len() >= 64 {
-            u64::MAX
-        } else {
-            (1u64 << self.ms.len()) - 1
         }
     }
 
@@ -1114,8 +1161,7 @@ impl Sim {
     }
 
     fn order<const T: bool>(&mut self) {
-        let line = self.line.clone();
-        let product = match line.demand.process {
+        let product = match self.line.demand.process {
             DemandProcess::Poisson => {
                 let l = self.next_order_type;
                 self.demand[l] += 1.0;
@@ -1131,7 +1177,7 @@ impl Sim {
                     }
                 }
                 self.demand[l] += 1.0;
-                let rate = line.demand.rate_per_h * line.demand.mix[l];
+                let rate = self.line.demand.rate_per_h * self.line.demand.mix[l];
                 self.times[self.orders + l] = (self.demand[l] + 1.0) * 3600.0 / rate;
                 l
             }
@@ -1200,7 +1246,9 @@ impl Sim {
             self.buf_phys[(j - 1) * n_l + l as usize] -= 1;
             // The part leaves the buffer: its slot frees up.
             self.buf_free[j - 1] += 1;
-            self.dirty |= self.feeders[j - 1];
+            if self.buf_free[j - 1] == 1 {
+                self.dirty |= self.feeders[j - 1];
+            }
         }
         self.ms[j].product = l;
         self.ms[j].finished = 0;
@@ -1215,6 +1263,7 @@ impl Sim {
             machine: j,
         });
         self.robot_busy[r] = 0;
+        self.idle |= 1 << r;
         self.robot_busy_s[r] += self.t - self.robot_busy_since[r];
         self.ms[j].assigned = 0;
         self.task_load[j] = -1;
@@ -1250,8 +1299,11 @@ impl Sim {
                         self.buf_phys[b * n_l + l] += 1;
                         self.buf_parts[b * n_l + l] += 1;
                         self.buf_parts_total[b] += 1;
-                        // Machine b + 1 may no longer be starved.
-                        self.dirty |= 1 << (b + 1);
+                        // Machine b + 1 is no longer starved (its status
+                        // reads only whether the buffer has a part).
+                        if self.buf_parts_total[b] == 1 {
+                            self.dirty |= 1 << (b + 1);
+                        }
                     }
                     Dest::Sink => {
                         self.produced[l] += 1.0;
@@ -1290,11 +1342,18 @@ impl Sim {
     pub fn check_invariants(&self) -> std::result::Result<(), String> {
         let line = &self.line;
         for r in 0..line.n_robots() {
-            let want = !self.acted[r] && self.pending.contains(&(r as u32));
-            if self.waiting[r] != want {
+            let want = self.acted >> r & 1 == 0 && self.pending.contains(&(r as u32));
+            if self.awaits(r) != want {
                 return Err(format!(
                     "robot {r}: waiting {} but pending-and-not-acted is {want}",
-                    self.waiting[r]
+                    self.awaits(r)
+                ));
+            }
+            if (self.idle >> r & 1 == 1) != (self.robot_busy[r] == 0) {
+                return Err(format!(
+                    "robot {r}: idle bit {} but busy flag {}",
+                    self.idle >> r & 1,
+                    self.robot_busy[r]
                 ));
             }
         }
