@@ -175,3 +175,69 @@ pub fn decide_from_epoch<P: Policy + ?Sized>(
         wait
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::policy::rules::{Rule, RuleKind};
+    use std::sync::Arc;
+
+    /// A case-study simulator at an epoch where both robots are pending.
+    fn two_pending() -> Sim {
+        let path = concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/examples/lines/paper-case-study.yaml"
+        );
+        let line = Arc::new(crate::config::load_line(std::path::Path::new(path)).unwrap());
+        let mut sim = Sim::new(line, 5);
+        let mut rule = Rule::new(RuleKind::FcfsBacklog);
+        let mut mask = Vec::new();
+        while sim.pending().len() < 2 {
+            assert!(!sim.done(), "no epoch with two pending robots");
+            rule.decide_epoch(&mut Epoch::strict(&mut sim, &mut mask))
+                .unwrap();
+            sim.advance();
+        }
+        sim
+    }
+
+    /// An assignment after a view takes the view's mask as the check; the
+    /// result is the same as the simulator's own check, for every action.
+    #[test]
+    fn a_lenient_assignment_after_a_view_is_the_checked_one() {
+        let sim = two_pending();
+        let n_a = sim.line().n_actions();
+        let mut mask = Vec::new();
+        for robot in 0..2 {
+            for a in 0..n_a + 1 {
+                let mut viewed = sim.clone();
+                let mut epoch = Epoch::lenient(&mut viewed, &mut mask);
+                epoch.view(robot);
+                let got = epoch.assign(robot, a).unwrap();
+                let mut checked = sim.clone();
+                let want = checked.act_or_wait(robot, a);
+                assert_eq!(got, want, "robot {robot}, action {a}");
+                assert_eq!(viewed.epoch_actions(), checked.epoch_actions());
+                viewed.check_invariants().unwrap();
+            }
+        }
+    }
+
+    /// The view's mask does not outlive an assignment: a second one without
+    /// a new view is checked against the state the first left.
+    #[test]
+    fn an_assignment_without_a_new_view_is_checked_again() {
+        let mut sim = two_pending();
+        let wait = sim.line().n_actions() - 1;
+        let (r0, r1) = (sim.pending()[0] as usize, sim.pending()[1] as usize);
+        let mut mask = Vec::new();
+        let mut epoch = Epoch::lenient(&mut sim, &mut mask);
+        let (_, m) = epoch.view(r0);
+        let a = m.iter().position(|&ok| ok).unwrap();
+        assert!(a < wait, "the epoch has a task");
+        assert_eq!(epoch.assign(r0, a).unwrap(), a);
+        // The machine is taken now: the same task is infeasible for r1.
+        assert_eq!(epoch.assign(r1, a).unwrap(), wait);
+        sim.check_invariants().unwrap();
+    }
+}

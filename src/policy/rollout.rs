@@ -44,6 +44,11 @@ pub struct Rollout {
     confidence: f64,
     /// The copy each candidate is simulated on (reused, no allocation).
     work: Option<Box<Sim>>,
+    /// Per sampled future of the decision being made: the live state with
+    /// that future drawn ([`Sim::resample_future`]). Every candidate's
+    /// look-ahead on the future starts from a copy of it, so a future is
+    /// drawn once per decision, not once per candidate. Reused.
+    futures_at: Vec<Sim>,
 }
 
 /// Look-ahead of the default planner, seconds of simulated time.
@@ -161,6 +166,7 @@ impl Rollout {
             base_scores: Vec::new(),
             confidence: DEFAULT_CONFIDENCE,
             work: None,
+            futures_at: Vec::new(),
         }
     }
 
@@ -323,16 +329,33 @@ impl Rollout {
         })
     }
 
-    /// The score of `action` for `robot` on the future seeded `future`.
-    fn score(&mut self, sim: &Sim, robot: usize, action: usize, future: u64) -> f64 {
+    /// Draw the decision's `n` futures on copies of `sim`
+    /// ([`futures_at`](Rollout::futures_at)): future `f` is seeded
+    /// `splitmix(key ^ f)`.
+    fn draw_futures(&mut self, sim: &Sim, key: u64, n: usize) {
+        self.futures_at.truncate(n);
+        for c in &mut self.futures_at {
+            c.copy_from(sim);
+        }
+        while self.futures_at.len() < n {
+            self.futures_at.push(sim.clone());
+        }
+        for (f, c) in self.futures_at.iter_mut().enumerate() {
+            c.resample_future(splitmix(key ^ f as u64));
+        }
+    }
+
+    /// The score of `action` for `robot` on the decision's future `f`
+    /// (drawn by [`draw_futures`](Rollout::draw_futures)).
+    fn score(&mut self, robot: usize, action: usize, f: usize) -> f64 {
+        let from = &self.futures_at[f];
         let c: &mut Sim = match &mut self.work {
             Some(w) => {
-                w.copy_from(sim);
+                w.copy_from(from);
                 w
             }
-            None => self.work.insert(Box::new(sim.clone())),
+            None => self.work.insert(Box::new(from.clone())),
         };
-        c.resample_future(future);
         if c.act(robot, action).is_err() {
             return f64::NEG_INFINITY;
         }
@@ -375,12 +398,13 @@ impl Policy for Rollout {
         self.decisions += 1;
         let key = splitmix(self.episode_seed ^ splitmix(self.decisions));
         let nf = self.futures as usize;
+        self.draw_futures(sim, key, nf);
         // The base rule's own choice first: every other candidate is judged
         // by its paired difference to it on the same futures.
         let mut base_scores = std::mem::take(&mut self.base_scores);
         base_scores.clear();
-        for f in 0..nf as u64 {
-            base_scores.push(self.score(sim, robot, base, splitmix(key ^ f)));
+        for f in 0..nf {
+            base_scores.push(self.score(robot, base, f));
         }
         let mut best = (0.0, base);
         let candidates = std::mem::take(&mut self.candidates);
@@ -390,7 +414,7 @@ impl Policy for Rollout {
             }
             let (mut sum, mut sum2) = (0.0, 0.0);
             for (f, &b) in base_scores.iter().enumerate() {
-                let d = self.score(sim, robot, a, splitmix(key ^ f as u64)) - b;
+                let d = self.score(robot, a, f) - b;
                 sum += d;
                 sum2 += d * d;
             }
@@ -465,5 +489,61 @@ mod tests {
             }
             sim.advance();
         }
+    }
+
+    /// The decision's drawn futures are the live state resampled: a
+    /// candidate's score on future `f` is the score of a fresh copy of the
+    /// live simulator resampled with the future's seed, for every task of
+    /// every decision over part of a shift (a stale or missing draw, or a
+    /// wrong seed, scores differently).
+    #[test]
+    fn drawn_futures_score_as_a_fresh_resampled_copy() {
+        let line = short_case();
+        let (horizon, nf) = (300.0, 3);
+        let mut p = Rollout::new(RuleKind::BottleneckNearestRobot, horizon, nf as u32);
+        let mut reference = Rule::new(RuleKind::BottleneckNearestRobot);
+        let mut sim = Sim::new(line.clone(), 21);
+        p.reset(21);
+        let mut mask = vec![false; line.n_actions()];
+        let mut scratch = Vec::new();
+        let mut decisions = 0u64;
+        while !sim.done() && decisions < 30 {
+            for k in 0..sim.pending().len() {
+                let r = sim.pending()[k] as usize;
+                sim.action_mask(r, &mut mask);
+                let key = splitmix(decisions);
+                p.draw_futures(&sim, key, nf);
+                for a in (0..mask.len()).filter(|&a| mask[a]) {
+                    for f in 0..nf {
+                        let got = p.score(r, a, f);
+                        let mut c = sim.clone();
+                        c.resample_future(splitmix(key ^ f as u64));
+                        c.act(r, a).unwrap();
+                        reference
+                            .decide_epoch(&mut Epoch::lenient(&mut c, &mut scratch))
+                            .unwrap();
+                        c.advance();
+                        let end = c.time_s() + horizon;
+                        while !c.done() && c.time_s() < end {
+                            reference
+                                .decide_epoch(&mut Epoch::lenient(&mut c, &mut scratch))
+                                .unwrap();
+                            c.advance();
+                        }
+                        let want = satisfied(&c) - 0.01 * c.ppl();
+                        assert_eq!(
+                            got.to_bits(),
+                            want.to_bits(),
+                            "decision {decisions}, action {a}, future {f}"
+                        );
+                    }
+                }
+                decisions += 1;
+                let x = p.decide(&sim, r, &mask);
+                sim.act(r, x).unwrap();
+            }
+            sim.advance();
+        }
+        assert_eq!(decisions, 30, "the shift had fewer decisions than checked");
     }
 }

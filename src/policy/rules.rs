@@ -198,17 +198,16 @@ pub(crate) fn workcenter_pick<S: RuleInput + ?Sized>(
     // pending list is in robot order and holds every idle robot).
     let robots = || (0..line.n_robots()).filter(|&r| sim.awaits(r));
     let dist = |r: usize, j: usize| (ps.robot_machine[r] as i64 - j as i64).unsigned_abs();
-    // (key, robot, action); machines and robots are visited in index order
-    // and strictly smaller keys win, so ties go to the lower machine, then
-    // the lower robot.
+    // (key, robot, action), or (key, machine, _) for the nearest-robot
+    // rules; machines and robots are visited in index order and strictly
+    // smaller keys win, so ties go to the lower machine, then the lower
+    // robot. A machine with any flag set has a best task
+    // (`best_on_machine` is `Some`).
     let mut best: Option<((f64, f64, f64), usize, usize)> = None;
     for j in 0..line.n_machines() {
         if !any_allowed(&mask[j * lp1..(j + 1) * lp1]) {
             continue;
         }
-        let Some(a) = best_on_machine(sim, j, mask) else {
-            continue;
-        };
         let ready = sim.ready_since(j);
         match kind {
             RuleKind::NearestRobot | RuleKind::BottleneckNearestRobot => {
@@ -218,14 +217,16 @@ pub(crate) fn workcenter_pick<S: RuleInput + ?Sized>(
                     0.0
                 };
                 let key = (first, ready, 0.0);
+                // The task and the robot are chosen once the machine is
+                // (below): the key depends on neither.
                 if best.is_none_or(|(k, ..)| key < k) {
-                    // The nearest unassigned pending robot, ties to the lower index.
-                    if let Some(r) = robots().min_by_key(|&r| (dist(r, j), r)) {
-                        best = Some((key, r, a));
-                    }
+                    best = Some((key, j, 0));
                 }
             }
             RuleKind::ShortestTask => {
+                let Some(a) = best_on_machine(sim, j, mask) else {
+                    continue;
+                };
                 let mc = &line.machines[j];
                 let service = if ps.machines[j].finished == 1 {
                     mc.unload_s
@@ -246,7 +247,15 @@ pub(crate) fn workcenter_pick<S: RuleInput + ?Sized>(
             _ => unreachable!("not a workcenter-initiated rule"),
         }
     }
-    best.map(|(_, r, a)| (r, a))
+    match kind {
+        // `best` holds the machine: send the nearest unassigned pending
+        // robot, ties to the lower index.
+        RuleKind::NearestRobot | RuleKind::BottleneckNearestRobot => best.and_then(|(_, j, _)| {
+            let a = best_on_machine(sim, j, mask)?;
+            robots().min_by_key(|&r| (dist(r, j), r)).map(|r| (r, a))
+        }),
+        _ => best.map(|(_, r, a)| (r, a)),
+    }
 }
 
 impl Policy for Rule {
