@@ -260,3 +260,67 @@ pub fn decide_robot(
     scratch.mask = mask;
     Ok(a)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::policy::rules::RuleKind;
+    use crate::policy::{Epoch, Policy};
+    use crate::sim::Sim;
+    use std::sync::Arc;
+
+    /// Every rule gives the same joint assignment on the reported plant
+    /// state (whose rule input reads every machine's mask rows) as inside
+    /// the simulator (which reads only the machines it knows have a task),
+    /// at every epoch of whole shifts on lines with one to six robots.
+    #[test]
+    fn every_rule_assigns_the_same_on_a_reported_state_as_in_the_simulator() {
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/lines");
+        for file in [
+            "paper-case-study.yaml",
+            "ten-machines-six-robots.yaml",
+            "random/line-002.yaml",
+            "coordination/line-001.yaml",
+        ] {
+            let line = Arc::new(crate::config::load_line(&dir.join(file)).unwrap());
+            for kind in RuleKind::ALL {
+                let (mut in_sim, mut reported) = (Rule::new(kind), Rule::new(kind));
+                in_sim.reset(9);
+                reported.reset(9);
+                let mut sim = Sim::new(line.clone(), 9);
+                let (mut mask, mut scratch) = (Vec::new(), ReportedEpoch::default());
+                let mut acts = vec![0; line.n_robots()];
+                let mut epochs = 0;
+                while !sim.done() {
+                    let ready: Vec<f64> =
+                        (0..line.n_machines()).map(|j| sim.ready_since(j)).collect();
+                    let released: Vec<f64> = (0..line.n_products())
+                        .map(|l| sim.wip(l) + sim.plant_state().produced[l])
+                        .collect();
+                    let extras = RuleExtras {
+                        ready_since: &ready,
+                        released: &released,
+                    };
+                    decide_epoch(
+                        &mut reported,
+                        &line,
+                        &sim.plant_state(),
+                        &extras,
+                        &mut scratch,
+                        &mut acts,
+                    )
+                    .unwrap();
+                    in_sim
+                        .decide_epoch(&mut Epoch::strict(&mut sim, &mut mask))
+                        .unwrap();
+                    let joint: Vec<usize> =
+                        sim.epoch_actions().iter().map(|&a| a as usize).collect();
+                    assert_eq!(acts, joint, "{file}, {}, epoch {epochs}", kind.name());
+                    sim.advance();
+                    epochs += 1;
+                }
+                assert!(epochs > 100, "{file}: {epochs} epochs");
+            }
+        }
+    }
+}

@@ -42,6 +42,12 @@ pub trait RuleInput {
     fn wip(&self, l: usize) -> f64;
     /// Whether `robot` is idle at this epoch and has not been assigned yet.
     fn awaits(&self, robot: usize) -> bool;
+    /// Bit `j` set for every machine that may have a feasible task (a
+    /// superset: the rules read the mask for those and skip the others).
+    /// Every machine unless the input knows better.
+    fn task_machines(&self) -> u64 {
+        u64::MAX
+    }
 }
 
 impl RuleInput for Sim {
@@ -59,6 +65,9 @@ impl RuleInput for Sim {
     }
     fn awaits(&self, robot: usize) -> bool {
         Sim::awaits(self, robot)
+    }
+    fn task_machines(&self) -> u64 {
+        Sim::task_machines(self)
     }
 }
 
@@ -204,8 +213,9 @@ pub(crate) fn workcenter_pick<S: RuleInput + ?Sized>(
     // robot. A machine with any flag set has a best task
     // (`best_on_machine` is `Some`).
     let mut best: Option<((f64, f64, f64), usize, usize)> = None;
+    let tasks = sim.task_machines();
     for j in 0..line.n_machines() {
-        if !any_allowed(&mask[j * lp1..(j + 1) * lp1]) {
+        if tasks >> j & 1 == 0 || !any_allowed(&mask[j * lp1..(j + 1) * lp1]) {
             continue;
         }
         let ready = sim.ready_since(j);
@@ -272,6 +282,11 @@ impl Policy for Rule {
             return decide_in_robot_order(self, epoch);
         }
         loop {
+            // No machine with a task: the pick would find none (the
+            // robots left wait, as they do when it finds none).
+            if epoch.sim().task_machines() == 0 {
+                return Ok(());
+            }
             let Some(r0) = (0..epoch.sim().pending().len())
                 .map(|k| epoch.sim().pending()[k] as usize)
                 .find(|&r| epoch.awaits(r))
@@ -330,8 +345,9 @@ impl Rule {
         let ps = sim.plant();
         let pos = ps.robot_machine[robot] as f64;
         let mut best: Option<((f64, f64, f64), usize)> = None;
+        let tasks = sim.task_machines();
         for j in 0..line.n_machines() {
-            if !any_allowed(&mask[j * lp1..(j + 1) * lp1]) {
+            if tasks >> j & 1 == 0 || !any_allowed(&mask[j * lp1..(j + 1) * lp1]) {
                 continue;
             }
             let ready = sim.ready_since(j);

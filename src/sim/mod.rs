@@ -533,6 +533,13 @@ impl Sim {
     pub fn epoch_actions(&self) -> &[u32] {
         &self.epoch_action
     }
+    /// Bit `j` set for every machine with a feasible task for an idle robot
+    /// (the machines whose rows of [`action_mask`](Sim::action_mask) may
+    /// have a flag set), as of the last event or action.
+    pub(crate) fn task_machines(&self) -> u64 {
+        debug_assert_eq!(self.dirty, 0);
+        self.task_bits
+    }
     /// When machine `j` last became ready (docs/model.md §9, fcfs-backlog), seconds.
     pub fn ready_since(&self, j: usize) -> f64 {
         self.ready_since[j]
