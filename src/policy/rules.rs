@@ -169,6 +169,15 @@ fn any_allowed(mask: &[bool]) -> bool {
     mask.iter().fold(false, |any, &ok| any | ok)
 }
 
+/// The machines a rule reads the mask rows of, as bits in ascending order:
+/// the input's [`RuleInput::task_machines`] among the line's machines.
+#[inline]
+fn candidate_machines<S: RuleInput + ?Sized>(sim: &S) -> u64 {
+    let m = sim.line().n_machines();
+    let all = if m >= 64 { u64::MAX } else { (1u64 << m) - 1 };
+    sim.task_machines() & all
+}
+
 /// Best task on machine `j` under the backlog rule, if any is feasible.
 fn best_on_machine<S: RuleInput + ?Sized>(sim: &S, j: usize, mask: &[bool]) -> Option<usize> {
     let line = sim.line();
@@ -213,9 +222,11 @@ pub(crate) fn workcenter_pick<S: RuleInput + ?Sized>(
     // robot. A machine with any flag set has a best task
     // (`best_on_machine` is `Some`).
     let mut best: Option<((f64, f64, f64), usize, usize)> = None;
-    let tasks = sim.task_machines();
-    for j in 0..line.n_machines() {
-        if tasks >> j & 1 == 0 || !any_allowed(&mask[j * lp1..(j + 1) * lp1]) {
+    let mut tasks = candidate_machines(sim);
+    while tasks != 0 {
+        let j = tasks.trailing_zeros() as usize;
+        tasks &= tasks - 1;
+        if !any_allowed(&mask[j * lp1..(j + 1) * lp1]) {
             continue;
         }
         let ready = sim.ready_since(j);
@@ -345,9 +356,11 @@ impl Rule {
         let ps = sim.plant();
         let pos = ps.robot_machine[robot] as f64;
         let mut best: Option<((f64, f64, f64), usize)> = None;
-        let tasks = sim.task_machines();
-        for j in 0..line.n_machines() {
-            if tasks >> j & 1 == 0 || !any_allowed(&mask[j * lp1..(j + 1) * lp1]) {
+        let mut tasks = candidate_machines(sim);
+        while tasks != 0 {
+            let j = tasks.trailing_zeros() as usize;
+            tasks &= tasks - 1;
+            if !any_allowed(&mask[j * lp1..(j + 1) * lp1]) {
                 continue;
             }
             let ready = sim.ready_since(j);
