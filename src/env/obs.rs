@@ -240,10 +240,12 @@ pub fn demand_input(line: &Line, state: &PlantState<'_>, out: &mut [f32]) {
 pub fn reward(line: &Line, d_ppl: f64, demand: &[f64], produced: &[f64]) -> f64 {
     let w = &line.reward;
     let mut r = -w.ppl * d_ppl;
-    for l in 0..line.n_products() {
-        let gap = demand[l] - produced[l];
-        r -= w.delay[l] * gap.max(0.0);
-        r += w.surfeit[l] * (-gap).max(0.0);
+    // Per type in index order, as written: the same sums to the bit.
+    let types = demand.iter().zip(produced).take(line.n_products());
+    for ((d, y), (delay, surfeit)) in types.zip(w.delay.iter().zip(&w.surfeit)) {
+        let gap = d - y;
+        r -= delay * gap.max(0.0);
+        r += surfeit * (-gap).max(0.0);
     }
     r
 }
