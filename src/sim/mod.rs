@@ -46,6 +46,9 @@ use trace::Recorder;
 
 const INF: f64 = f64::INFINITY;
 
+/// Lanes of the event scan ([`Sim::next_event`]).
+const LANES: usize = 4;
+
 /// The bits `0 .. n` set (`n <= 64`).
 #[inline]
 fn bits_below(n: usize) -> u64 {
@@ -134,9 +137,11 @@ pub struct Sim {
     /// simultaneous events take: operation ends by machine, then failures and
     /// repairs by machine (from `toggles`), robot arrivals by robot (from
     /// `travels`), orders (from `orders`: one slot for Poisson demand, one
-    /// per type for deterministic demand). One array, so the next event is
-    /// one scan.
+    /// per type for deterministic demand), then `INF` up to a whole number
+    /// of [`LANES`]. One array, so the next event is one scan.
     times: Vec<f64>,
+    /// The end of the order slots in `times` (the padding follows).
+    orders_end: usize,
     toggles: usize,
     travels: usize,
     orders: usize,
@@ -219,21 +224,19 @@ impl Sim {
             line.n_buffers(),
             line.n_robots(),
         );
+        let n_orders = match line.demand.process {
+            DemandProcess::Poisson => 1,
+            DemandProcess::Deterministic => n_l,
+        };
         let mut sim = Sim {
             seed,
             t: 0.0,
             done: false,
             ms: vec![MachineState::default(); m],
             op: vec![Op::Idle; m],
-            times: vec![
-                INF;
-                2 * m
-                    + n
-                    + match line.demand.process {
-                        DemandProcess::Poisson => 1,
-                        DemandProcess::Deterministic => n_l,
-                    }
-            ],
+            // Padded with never-set slots to whole lanes of `next_event`.
+            times: vec![INF; (2 * m + n + n_orders).next_multiple_of(LANES)],
+            orders_end: 2 * m + n + n_orders,
             toggles: m,
             travels: 2 * m,
             orders: 2 * m + n,
@@ -444,6 +447,7 @@ impl Sim {
             ms,
             op,
             times,
+            orders_end,
             toggles,
             travels,
             orders,
@@ -1038,18 +1042,15 @@ impl Sim {
     /// ends (by machine), failures and repairs (by machine), robot arrivals
     /// (by robot), orders; the end of the shift last.
     fn next_event(&self) -> (f64, Event) {
-        // The earliest time (four independent minima, so that the scan is
-        // not one chain of dependent compares; times are never NaN), then
-        // its first slot: ties go in the order above.
-        let mut lanes = [INF; 4];
-        let mut chunks = self.times.chunks_exact(4);
-        for c in &mut chunks {
-            for (m, &t) in lanes.iter_mut().zip(c) {
-                *m = if t < *m { t } else { *m };
+        // The earliest time: `LANES` independent minima over whole lanes
+        // (the padding is `INF`), so that the scan is not one chain of
+        // dependent compares and compiles to vector minima; times are never
+        // NaN. Then its first slot: ties go in the order above.
+        let mut lanes = [INF; LANES];
+        for c in self.times.chunks_exact(LANES) {
+            for k in 0..LANES {
+                lanes[k] = if c[k] < lanes[k] { c[k] } else { lanes[k] };
             }
-        }
-        for &t in chunks.remainder() {
-            lanes[0] = if t < lanes[0] { t } else { lanes[0] };
         }
         let best = lanes.iter().fold(INF, |a, &b| if b < a { b } else { a });
         // An event at the horizon still happens before the shift ends.
@@ -1178,7 +1179,7 @@ impl Sim {
             DemandProcess::Deterministic => {
                 // The earliest type due now (lowest index on ties).
                 let mut l = 0;
-                for k in 1..self.times.len() - self.orders {
+                for k in 1..self.orders_end - self.orders {
                     if self.times[self.orders + k] < self.times[self.orders + l] {
                         l = k;
                     }
