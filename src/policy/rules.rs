@@ -173,9 +173,7 @@ fn any_allowed(mask: &[bool]) -> bool {
 /// the input's [`RuleInput::task_machines`] among the line's machines.
 #[inline]
 fn candidate_machines<S: RuleInput + ?Sized>(sim: &S) -> u64 {
-    let m = sim.line().n_machines();
-    let all = if m >= 64 { u64::MAX } else { (1u64 << m) - 1 };
-    sim.task_machines() & all
+    sim.task_machines() & crate::sim::bits_below(sim.line().n_machines())
 }
 
 /// Best task on machine `j` under the backlog rule, if any is feasible.

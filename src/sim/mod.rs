@@ -49,9 +49,9 @@ const INF: f64 = f64::INFINITY;
 /// Lanes of the event scan ([`Sim::next_event`]).
 const LANES: usize = 4;
 
-/// The bits `0 .. n` set (`n <= 64`).
+/// The bits `0 .. n` set (`n <= 64`): every machine's or robot's bit.
 #[inline]
-fn bits_below(n: usize) -> u64 {
+pub(crate) fn bits_below(n: usize) -> u64 {
     if n >= 64 {
         u64::MAX
     } else {
@@ -201,8 +201,6 @@ pub struct Sim {
     /// Bit `r`: robot `r` is idle (`robot_busy[r] == 0`), kept with it so
     /// that an epoch opens and checks for idle robots without a scan.
     idle: u64,
-    /// Bit `j` for every machine `j` (at most 64).
-    machines_mask: u64,
     /// Per robot: the action applied in this epoch (wait until it acts).
     epoch_action: Vec<u32>,
     /// Decision epochs opened so far in the episode.
@@ -290,7 +288,6 @@ impl Sim {
             acted: 0,
             waiting: 0,
             idle: 0,
-            machines_mask: bits_below(m),
             epoch_action: vec![0; n],
             epochs: 0,
             trace: Recorder(None),
@@ -490,7 +487,6 @@ impl Sim {
             acted,
             waiting,
             idle,
-            machines_mask,
             epoch_action,
             epochs,
             event_budget,
@@ -831,20 +827,13 @@ impl Sim {
     /// Apply `action` for `robot`, turning an infeasible one into a wait (the
     /// training rule). Returns the action actually applied.
     pub fn act_or_wait(&mut self, robot: usize, action: usize) -> usize {
-        let wait = self.line.n_actions() - 1;
-        if robot >= self.line.n_robots() || self.done || !self.awaits(robot) {
-            return wait;
-        }
-        match Action::decode(&self.line, action) {
-            Some(a) if env::infeasibility(&self.line, &self.plant_state(), robot, a).is_none() => {
-                self.apply_dispatch(robot, a);
-                action
-            }
-            _ => {
-                self.apply_dispatch(robot, Action::Wait);
-                wait
-            }
-        }
+        // `awaits` is false for a robot out of range.
+        let feasible = !self.done
+            && self.awaits(robot)
+            && Action::decode(&self.line, action).is_some_and(|a| {
+                env::infeasibility(&self.line, &self.plant_state(), robot, a).is_none()
+            });
+        self.act_masked(robot, action, feasible)
     }
 
     /// As [`act_or_wait`](Sim::act_or_wait), for a caller that has read
@@ -1085,7 +1074,7 @@ impl Sim {
     }
 
     fn refresh_dirty(&mut self) {
-        let mut dirty = std::mem::take(&mut self.dirty) & self.machines_mask;
+        let mut dirty = std::mem::take(&mut self.dirty) & bits_below(self.ms.len());
         let bottleneck = self.line.bottleneck;
         while dirty != 0 {
             let j = dirty.trailing_zeros() as usize;
