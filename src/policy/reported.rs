@@ -282,7 +282,7 @@ mod tests {
             "random/line-002.yaml",
             "coordination/line-001.yaml",
         ] {
-            let line = Arc::new(crate::config::load_line(&dir.join(file)).unwrap());
+            let line = Arc::new(crate::config::load_line(dir.join(file)).unwrap());
             for kind in RuleKind::ALL {
                 let (mut in_sim, mut reported) = (Rule::new(kind), Rule::new(kind));
                 in_sim.reset(9);
