@@ -253,6 +253,7 @@ pub fn train(
         };
         if t.validation_due() {
             let during = report.clone();
+            let started = std::time::Instant::now();
             match t.validate(&mut |phase| {
                 progress(&EpisodeReport {
                     phase,
@@ -260,6 +261,7 @@ pub fn train(
                 })
             }) {
                 Ok(v) => {
+                    row.set_validation_s(started.elapsed().as_secs_f64());
                     row.validation = Some(v);
                     report.validation = Some(v);
                 }

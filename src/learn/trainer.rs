@@ -4,7 +4,7 @@
 
 use super::agent::{Dims, Learner, Shape};
 use super::checkpoint::{rng_from, rng_state, Loaded, TensorSet};
-use super::curve::{self, Row};
+use super::curve::{self, Phases, Row};
 use super::ddpg::Ddpg;
 use super::dqn::Dqn;
 use super::hyper::HyperParams;
@@ -98,6 +98,8 @@ pub(crate) struct Trainer {
     /// Episodes the run will train in all (no episode at or past it is
     /// played ahead); unlimited unless told.
     pub(crate) planned: usize,
+    /// The phases of the episode being played, so far.
+    phases: Phases,
 }
 
 impl Drop for Trainer {
@@ -330,6 +332,8 @@ struct DemoRun {
     produced: Vec<f64>,
     /// The exploration stream after the episode.
     rng_after: ChaCha8Rng,
+    /// Wall seconds the demonstration thread took to play it.
+    play_s: f64,
 }
 
 /// What the demonstration thread hands back: the demonstrator and its
@@ -387,6 +391,7 @@ impl DemoJob {
             cancel,
         } = self;
         let mut play_it = || -> Result<DemoRun> {
+            let started = Instant::now();
             rule.reset(seed);
             sim.reset(seed);
             let lay = replay_layout(dims);
@@ -409,6 +414,7 @@ impl DemoJob {
                 satisfaction: m.satisfaction,
                 produced: m.produced.clone(),
                 rng_after: rng.clone(),
+                play_s: started.elapsed().as_secs_f64(),
             })
         };
         let run = play_it();
@@ -538,6 +544,7 @@ impl Trainer {
             demo_sim: Some(Sim::new(line.clone(), 0)),
             pending_demo: None,
             planned: usize::MAX,
+            phases: Phases::default(),
         })
     }
 
@@ -550,7 +557,9 @@ impl Trainer {
     pub(crate) fn run_episode(&mut self) -> Result<Row> {
         let mut row = self.play_episode()?;
         if self.validation_due() {
+            let started = Instant::now();
             row.validation = Some(self.validate(&mut |_| true)?);
+            row.set_validation_s(started.elapsed().as_secs_f64());
         }
         Ok(row)
     }
@@ -562,6 +571,11 @@ impl Trainer {
 
     /// One training episode, without the validation after it.
     pub(crate) fn play_episode(&mut self) -> Result<Row> {
+        let started = Instant::now();
+        self.phases = Phases {
+            save_s: Some(0.0),
+            ..Phases::default()
+        };
         let e = self.episode;
         let seed = episode_seed(self.seed, e);
         let (total, satisfaction, produced) = if self.is_demo_episode(e) {
@@ -570,6 +584,8 @@ impl Trainer {
             self.learner_episode(seed)?
         };
         self.episode += 1;
+        let p = &mut self.phases;
+        p.env_s = (started.elapsed().as_secs_f64() - p.update_s - p.demo_wait_s).max(0.0);
         Ok(Row {
             episode: self.episode,
             seed,
@@ -579,6 +595,7 @@ impl Trainer {
             updates: self.updates,
             wall_s: self.wall_s(),
             validation: None,
+            phases: Some(self.phases),
         })
     }
 
@@ -597,11 +614,13 @@ impl Trainer {
         if self.replay.sampleable() >= self.h.warmup.max(self.h.batch)
             && self.epochs.is_multiple_of(self.h.update_every as u64)
         {
+            let started = Instant::now();
             let batch = self.sample_batch();
             self.learner
                 .update(&batch, &mut self.rng_update)
                 .map_err(ce)?;
             self.updates += 1;
+            self.phases.update_s += started.elapsed().as_secs_f64();
         }
         Ok(())
     }
@@ -655,10 +674,13 @@ impl Trainer {
                 self.spawn_demo(e, self.rng_explore.clone())?
             }
         };
+        let waited = Instant::now();
         let DemoDone { rule, sim, run } = pending.join();
+        self.phases.demo_wait_s += waited.elapsed().as_secs_f64();
         self.demo_rule = Some(rule);
         self.demo_sim = Some(sim);
         let run = run?;
+        self.phases.demo_s = Some(run.play_s);
         self.rng_explore = run.rng_after.clone();
         if e + 1 < self.h.demo_episodes.min(self.planned) {
             self.pending_demo = Some(self.spawn_demo(e + 1, run.rng_after.clone())?);
@@ -1033,22 +1055,27 @@ impl Trainer {
         Ok(())
     }
 
-    /// Write the policy, the checkpoint and the curve into `dir`.
-    pub(crate) fn save(&self, dir: &Path) -> Result<()> {
+    /// Write the policy, the checkpoint and the curve into `dir`; the
+    /// time it takes (but the CSV's own) becomes the last row's `save_s`.
+    pub(crate) fn save(&mut self, dir: &Path) -> Result<()> {
+        let started = Instant::now();
+        // Not known yet where the checkpoint holds the row.
+        let last = self.curve.len().checked_sub(1);
+        if let Some(p) = last.and_then(|i| self.curve[i].phases.as_mut()) {
+            p.save_s = None;
+        }
         let (meta, tensors) = self.policy()?;
         write_policy(&dir.join("policy.safetensors"), &meta, &tensors)?;
         // Streamed into the file: a checkpoint holds the replay rings (144
         // MB on a six-robot line), which are not copied in memory first.
         let (ts, meta) = self.checkpoint_parts()?;
         ts.write_file(&dir.join("checkpoint.safetensors"), CHECKPOINT_KEY, &meta)?;
-        self.save_curve(dir)
-    }
-
-    /// Write only the curve files.
-    pub(crate) fn save_curve(&self, dir: &Path) -> Result<()> {
-        let names: Vec<String> = self.line.products.iter().map(|p| p.name.clone()).collect();
-        curve::write_csv(&dir.join("curve.csv"), &names, &self.curve)?;
         let title = format!("{} on {}", self.algo.name(), self.line.name);
-        curve::write_png(&dir.join("curve.png"), &self.curve, &title)
+        curve::write_png(&dir.join("curve.png"), &self.curve, &title)?;
+        if let Some(p) = last.and_then(|i| self.curve[i].phases.as_mut()) {
+            p.save_s = Some(started.elapsed().as_secs_f64());
+        }
+        let names: Vec<String> = self.line.products.iter().map(|p| p.name.clone()).collect();
+        curve::write_csv(&dir.join("curve.csv"), &names, &self.curve)
     }
 }
