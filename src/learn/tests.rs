@@ -431,3 +431,88 @@ fn a_checkpoint_with_one_stack_of_agents_is_refused_with_the_reason() {
     t.restore(&file).unwrap();
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn every_episode_records_where_its_time_went() {
+    let line = short_case();
+    // Two demonstration episodes (the second played ahead while the first
+    // is learnt from), then the learner's own; validation every other one.
+    let h = HyperParams {
+        demo_episodes: 2,
+        select_every: 2,
+        select_episodes: 2,
+        ..small()
+    };
+    let mut t = Trainer::new(&line, Algo::ModifiedMaddpg, ObsLayout::Extended, &h, 3).unwrap();
+    t.planned = 4;
+    let (mut prev_wall, mut prev_updates) = (0.0, 0);
+    for e in 1..=4 {
+        let row = t.run_episode().unwrap();
+        let p = row.phases.expect("recorded");
+        assert_eq!(p.demo_s.is_some(), e <= 2, "episode {e}: {p:?}");
+        // The first is played while the training thread waits; the
+        // learner's own never wait.
+        assert!(e > 1 || p.demo_wait_s > 0.0, "episode {e}: {p:?}");
+        assert!(e <= 2 || p.demo_wait_s == 0.0, "episode {e}: {p:?}");
+        assert_eq!(p.update_s > 0.0, row.updates > prev_updates, "{e}: {p:?}");
+        assert_eq!(p.validation_s > 0.0, e % 2 == 0, "episode {e}: {p:?}");
+        // The play ends at the row's wall time; before it since the last
+        // row's came that row's validation (and no save: `Trainer::save`
+        // is not called here).
+        let play = p.env_s + p.update_s + p.demo_wait_s;
+        assert!(
+            play <= row.wall_s - prev_wall + 1e-6,
+            "episode {e}: {play} s of play in {} s",
+            row.wall_s - prev_wall
+        );
+        assert_eq!(p.save_s, Some(0.0));
+        (prev_wall, prev_updates) = (row.wall_s + p.validation_s, row.updates);
+    }
+}
+
+#[test]
+fn the_save_time_is_known_in_the_csv_and_missing_only_from_its_own_checkpoint() {
+    let line = short_case();
+    let dir = std::env::temp_dir().join(format!("fmsched-phases-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let opts = |episodes, resume| TrainOptions {
+        algo: Algo::Dqn,
+        episodes,
+        seed: 2,
+        obs: ObsLayout::Extended,
+        init: None,
+        resume,
+        hyper: HyperParams {
+            demo_episodes: 0,
+            select_every: 0,
+            ..small()
+        },
+    };
+    let save_s = |csv: &str| -> Vec<String> {
+        let mut lines = csv.lines();
+        let col = lines
+            .next()
+            .unwrap()
+            .split(',')
+            .position(|c| c == "save_s")
+            .expect("a save_s column");
+        lines
+            .map(|l| l.split(',').nth(col).unwrap().to_string())
+            .collect()
+    };
+    train(&line, &opts(2, false), &dir, &mut |_| true).unwrap();
+    let csv = std::fs::read_to_string(dir.join("curve.csv")).unwrap();
+    let saves = save_s(&csv);
+    assert_eq!(saves.len(), 2, "{csv}");
+    assert!(saves.iter().all(|s| s.parse::<f64>().is_ok()), "{csv}");
+    // The checkpoint was written before its own writing was timed: the
+    // row it ends with has no save time once resumed; the others keep it.
+    train(&line, &opts(3, true), &dir, &mut |_| true).unwrap();
+    let csv = std::fs::read_to_string(dir.join("curve.csv")).unwrap();
+    let after = save_s(&csv);
+    assert_eq!(after.len(), 3, "{csv}");
+    assert_eq!(after[0], saves[0], "{csv}");
+    assert_eq!(after[1], "", "{csv}");
+    assert!(after[2].parse::<f64>().is_ok(), "{csv}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
