@@ -8,7 +8,7 @@
 
 use fmsched::eval::plot;
 use fmsched::learn::{self, Algo, EpisodeReport, HyperParams, TrainOptions};
-use fmsched::{Error, Line, ObsLayout, Result, Rule, RuleKind, Sim};
+use fmsched::{Error, Line, ObsLayout, Result, Rule, RuleKind};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use serde_json::Value;
 use std::io::IsTerminal;
@@ -337,22 +337,25 @@ fn hms(s: f64) -> String {
 }
 
 /// Mean satisfaction of the best rule (random left out) on the validation
-/// shifts, for the curve's reference line: (rule, satisfaction).
+/// shifts, for the curve's reference line: (rule, satisfaction). The shifts
+/// run on every core (`eval::run_episodes`: the same results, in seed
+/// order, for any thread count).
 fn best_rule_on_validation(line: &Arc<Line>, h: &HyperParams) -> Result<Option<(String, f64)>> {
     if h.select_every == 0 || h.select_episodes == 0 {
         return Ok(None);
     }
+    let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
     let mut best: Option<(String, f64)> = None;
     for kind in RuleKind::ALL.into_iter().filter(|k| *k != RuleKind::Random) {
-        let mut sim = Sim::new(line.clone(), h.select_seed);
-        let mut rule = Rule::new(kind);
-        let mut mask = Vec::new();
-        let mut sum = 0.0;
-        for i in 0..h.select_episodes {
-            let seed = h.select_seed.wrapping_add(i as u64);
-            fmsched::eval::run_episode(&mut sim, &mut rule, seed, &mut mask)?;
-            sum += sim.metrics_without_bound().satisfaction;
-        }
+        let ms = fmsched::eval::run_episodes(
+            line,
+            || Ok(Rule::new(kind)),
+            h.select_episodes,
+            h.select_seed,
+            threads,
+            &|| {},
+        )?;
+        let sum: f64 = ms.iter().map(|m| m.satisfaction).sum();
         let mean = sum / h.select_episodes as f64;
         if best.as_ref().is_none_or(|(_, b)| mean > *b) {
             best = Some((kind.name().to_string(), mean));
