@@ -233,7 +233,10 @@ pub fn train(
         updates: t.updates,
         selected: t.selected(),
     };
-    let mut saved_at = usize::MAX;
+    // A resumed run's files hold the state it resumes from: a resume with
+    // no episode left to train writes nothing (its curve keeps the save
+    // times it has).
+    let mut saved_at = if opts.resume { t.episode } else { usize::MAX };
     while t.episode < opts.episodes {
         let u0 = t.updates;
         let w0 = t.wall_s();
