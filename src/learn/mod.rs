@@ -233,7 +233,10 @@ pub fn train(
         updates: t.updates,
         selected: t.selected(),
     };
-    let mut saved_at = usize::MAX;
+    // A resumed run's files hold the state it resumes from: a resume with
+    // no episode left to train writes nothing (its curve keeps the save
+    // times it has).
+    let mut saved_at = if opts.resume { t.episode } else { usize::MAX };
     while t.episode < opts.episodes {
         let u0 = t.updates;
         let w0 = t.wall_s();
@@ -253,6 +256,7 @@ pub fn train(
         };
         if t.validation_due() {
             let during = report.clone();
+            let started = std::time::Instant::now();
             match t.validate(&mut |phase| {
                 progress(&EpisodeReport {
                     phase,
@@ -260,6 +264,7 @@ pub fn train(
                 })
             }) {
                 Ok(v) => {
+                    row.set_validation_s(started.elapsed().as_secs_f64());
                     row.validation = Some(v);
                     report.validation = Some(v);
                 }
