@@ -1,13 +1,14 @@
 //! End-to-end tests of training (feature `train`): a short run on a small
 //! line beats `random` on paired seeds; same seed, same policy bytes; a
-//! resumed run ends where an uninterrupted one does; cancelling saves first;
+//! resumed run ends where an uninterrupted one does (with the demonstrator
+//! its checkpoint names, not checked again); cancelling saves first;
 //! bad `training:` keys are refused by name; transfer copies what fits; the
 //! curve files are written.
 #![cfg(feature = "train")]
 
 use fmsched::config::parse_line;
 use fmsched::eval::run_episodes;
-use fmsched::learn::{train, Algo, EpisodeReport, HyperParams, TrainOptions};
+use fmsched::learn::{train, Algo, EpisodeReport, HyperParams, TrainOptions, TrainPhase};
 use fmsched::policy::neural::NeuralPolicy;
 use fmsched::{Error, Line, ObsLayout, Rule, RuleKind};
 use std::path::{Path, PathBuf};
@@ -141,16 +142,29 @@ fn same_seed_gives_the_same_policy_bytes() {
         },
         &r,
     );
-    run(
-        &line,
-        &TrainOptions {
-            resume: true,
-            ..o.clone()
-        },
-        &r,
-    );
+    // The resumed run takes the demonstrator its checkpoint names: it does
+    // not check the planner against the line's rules again.
+    let checks = |o: &TrainOptions, out: &Path| {
+        let mut n = 0;
+        train(&line, o, out, &mut |r: &EpisodeReport| {
+            n += usize::from(matches!(r.phase, TrainPhase::Demonstrator { .. }));
+            true
+        })
+        .unwrap();
+        n
+    };
+    let resumed = TrainOptions {
+        resume: true,
+        ..o.clone()
+    };
+    assert_eq!(checks(&resumed, &r), 0);
     assert_eq!(policy_bytes(&a), policy_bytes(&b));
     assert_eq!(policy_bytes(&a), policy_bytes(&r));
+    // A new run in that directory checks (the planner's check simulates
+    // shifts, each reported before it runs).
+    let fresh = dir("roll-f");
+    assert!(checks(&o, &fresh) > 0);
+    assert_eq!(policy_bytes(&a), policy_bytes(&fresh));
     let mut f = o.clone();
     f.hyper.demo = "fcfs-backlog".into();
     let c = dir("roll-c");

@@ -195,6 +195,21 @@ pub(crate) struct Loaded {
     pub(crate) file: String,
 }
 
+/// The metadata entry `key` of a safetensors header (`md`), as an object.
+fn meta_entry(
+    md: Option<&HashMap<String, String>>,
+    key: &str,
+    bad: impl Fn(String) -> Error,
+) -> Result<Map<String, Value>> {
+    let raw = md
+        .and_then(|m| m.get(key))
+        .ok_or_else(|| bad(format!("no {key} metadata: not an fmsched checkpoint")))?;
+    let meta: Value = serde_json::from_str(raw).map_err(|e| bad(format!("metadata: {e}")))?;
+    meta.as_object()
+        .cloned()
+        .ok_or_else(|| bad("metadata is not an object".into()))
+}
+
 impl Loaded {
     pub(crate) fn read(path: &Path, key: &str) -> Result<Loaded> {
         let file = path.display().to_string();
@@ -203,16 +218,7 @@ impl Loaded {
         let st = safetensors::SafeTensors::deserialize(&bytes).map_err(|e| bad(e.to_string()))?;
         let (_, md) =
             safetensors::SafeTensors::read_metadata(&bytes).map_err(|e| bad(e.to_string()))?;
-        let raw = md
-            .metadata()
-            .as_ref()
-            .and_then(|m| m.get(key))
-            .ok_or_else(|| bad(format!("no {key} metadata: not an fmsched checkpoint")))?;
-        let meta: Value = serde_json::from_str(raw).map_err(|e| bad(format!("metadata: {e}")))?;
-        let meta = meta
-            .as_object()
-            .cloned()
-            .ok_or_else(|| bad("metadata is not an object".into()))?;
+        let meta = meta_entry(md.metadata().as_ref(), key, bad)?;
         let mut tensors = HashMap::new();
         for (name, view) in st.tensors() {
             if view.dtype() != Dtype::F32 {
@@ -228,6 +234,40 @@ impl Loaded {
         Ok(Loaded {
             meta,
             tensors,
+            file,
+        })
+    }
+
+    /// The metadata of the file at `path` and no tensor: only its header
+    /// is read (a checkpoint's replay is most of its bytes).
+    pub(crate) fn read_head(path: &Path, key: &str) -> Result<Loaded> {
+        use std::io::Read;
+        let file = path.display().to_string();
+        let bad = |m: String| Error::Train(format!("checkpoint {file}: {m}"));
+        let io = |e| Error::io(&file, e);
+        let mut f = std::fs::File::open(path).map_err(io)?;
+        let mut n = [0u8; 8];
+        f.read_exact(&mut n).map_err(io)?;
+        let n = u64::from_le_bytes(n);
+        let len = f.metadata().map_err(io)?.len();
+        // The safetensors format's own bound on its header.
+        if n > 100_000_000 || n > len.saturating_sub(8) {
+            return Err(bad(format!(
+                "header of {n} bytes in a file of {len}: not a safetensors file"
+            )));
+        }
+        let mut header = vec![0u8; n as usize];
+        f.read_exact(&mut header).map_err(io)?;
+        #[derive(serde::Deserialize)]
+        struct Head {
+            #[serde(rename = "__metadata__")]
+            metadata: Option<HashMap<String, String>>,
+        }
+        let head: Head = serde_json::from_slice(&header)
+            .map_err(|e| bad(format!("header: {e}: not a safetensors file")))?;
+        Ok(Loaded {
+            meta: meta_entry(head.metadata.as_ref(), key, bad)?,
+            tensors: HashMap::new(),
             file,
         })
     }
@@ -303,11 +343,27 @@ pub(crate) fn with_tensors_renamed(
     bytes: &[u8],
     rename: impl Fn(&str) -> Option<String>,
 ) -> Vec<u8> {
+    rewritten(bytes, rename, |_| {})
+}
+
+/// A copy of the checkpoint `bytes` with its metadata changed by `edit`.
+#[cfg(test)]
+pub(crate) fn with_meta_edited(bytes: &[u8], edit: impl Fn(&mut Map<String, Value>)) -> Vec<u8> {
+    rewritten(bytes, |n| Some(n.to_string()), edit)
+}
+
+#[cfg(test)]
+fn rewritten(
+    bytes: &[u8],
+    rename: impl Fn(&str) -> Option<String>,
+    edit: impl Fn(&mut Map<String, Value>),
+) -> Vec<u8> {
     let st = safetensors::SafeTensors::deserialize(bytes).unwrap();
     let (_, md) = safetensors::SafeTensors::read_metadata(bytes).unwrap();
     let key = super::trainer::CHECKPOINT_KEY;
-    let meta: Value =
+    let mut meta: Value =
         serde_json::from_str(md.metadata().as_ref().unwrap().get(key).unwrap()).unwrap();
+    edit(meta.as_object_mut().unwrap());
     let mut out = TensorSet::default();
     for (name, view) in st.tensors() {
         let Some(name) = rename(&name) else { continue };

@@ -508,27 +508,37 @@ impl HyperParams {
         line: &std::sync::Arc<crate::line::Line>,
         poll: &mut dyn FnMut() -> bool,
     ) -> crate::error::Result<Option<Box<dyn crate::policy::Policy + Send>>> {
-        use crate::policy::rollout::Rollout;
+        Ok(self
+            .demonstrator_choice_polled(line, poll)?
+            .map(crate::policy::rollout::Teacher::build))
+    }
+
+    /// The demonstrator [`demonstrator_polled`](HyperParams::demonstrator_polled)
+    /// builds, as a choice that can be stored (a checkpoint keeps its
+    /// [`spec`](crate::policy::rollout::Teacher::spec)); `None` for `none`.
+    pub fn demonstrator_choice_polled(
+        &self,
+        line: &std::sync::Arc<crate::line::Line>,
+        poll: &mut dyn FnMut() -> bool,
+    ) -> crate::error::Result<Option<crate::policy::rollout::Teacher>> {
+        use crate::policy::rollout::{Rollout, Teacher};
         if self.demo == "rollout" {
-            return Rollout::teacher_for_polled(line, poll)
+            return Rollout::teacher_choice_polled(line, poll)
                 .map(Some)
                 .ok_or(crate::error::Error::Cancelled);
         }
-        Ok(self.demonstrator_fixed())
+        Ok(Teacher::from_spec(&self.demo))
     }
 
-    fn demonstrator_fixed(&self) -> Option<Box<dyn crate::policy::Policy + Send>> {
-        use crate::policy::rollout::Rollout;
-        if let Some(base) = self
-            .demo
-            .strip_prefix("rollout:")
-            .and_then(crate::policy::rules::RuleKind::from_name)
-        {
-            return Some(Box::new(Rollout::over(base)));
+    /// Whether `choice` is a demonstrator this run's `demo` can give: the
+    /// planner over any rule, or any rule, for `rollout`; that one
+    /// demonstrator (or none) otherwise.
+    pub fn gives_demonstrator(&self, choice: Option<crate::policy::rollout::Teacher>) -> bool {
+        use crate::policy::rollout::Teacher;
+        match (self.demo.as_str(), choice) {
+            ("rollout", c) => c.is_some(),
+            (demo, c) => Teacher::from_spec(demo) == c,
         }
-        crate::policy::rules::RuleKind::from_name(&self.demo)
-            .filter(|k| *k != crate::policy::rules::RuleKind::Random)
-            .map(|k| Box::new(crate::policy::rules::Rule::new(k)) as Box<_>)
     }
 
     /// Epsilon at 0-based episode `e`.

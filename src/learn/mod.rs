@@ -195,12 +195,29 @@ pub fn train(
         validation: None,
         phase: TrainPhase::Episode,
     };
+    let ckpt = out_dir.join("checkpoint.safetensors");
+    // A resumed run takes the demonstrator its checkpoint names (no check
+    // again), once the header says it is the same run.
+    let demo = if opts.resume {
+        if !ckpt.exists() {
+            return Err(Error::arg(
+                "resume",
+                format!("{} does not exist: nothing to resume", ckpt.display()),
+            ));
+        }
+        let head = checkpoint::Loaded::read_head(&ckpt, trainer::CHECKPOINT_KEY)?;
+        trainer::check_same_run(&head, line, opts.algo, opts.obs, opts.seed, &opts.hyper)?;
+        trainer::stored_demonstrator(&head, &opts.hyper)?
+    } else {
+        trainer::DemoChoice::Check
+    };
     let mut t = trainer::Trainer::new_polled(
         line,
         opts.algo,
         opts.obs,
         &opts.hyper,
         opts.seed,
+        demo,
         &mut |phase| {
             progress(&EpisodeReport {
                 phase,
@@ -210,15 +227,8 @@ pub fn train(
     )?;
     // No demonstration episode is played ahead past the run's end.
     t.planned = opts.episodes;
-    let ckpt = out_dir.join("checkpoint.safetensors");
     let mut transferred = Vec::new();
     if opts.resume {
-        if !ckpt.exists() {
-            return Err(Error::arg(
-                "resume",
-                format!("{} does not exist: nothing to resume", ckpt.display()),
-            ));
-        }
         t.restore(&ckpt)?;
     } else if let Some(init) = &opts.init {
         transferred = transfer::transfer(t.learner.as_mut(), init)?;

@@ -516,3 +516,72 @@ fn the_save_time_is_known_in_the_csv_and_missing_only_from_its_own_checkpoint() 
     assert!(after[2].parse::<f64>().is_ok(), "{csv}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// A checkpoint keeps the demonstrator the run chose; one written before
+/// checkpoints kept it resumes by checking again, and one naming a
+/// demonstrator the run's `demo` cannot give is refused by name.
+#[test]
+fn a_checkpoint_names_its_demonstrator_and_a_resume_checks_only_without_it() {
+    use super::checkpoint::{with_meta_edited, write_atomic, Loaded};
+    use super::trainer::CHECKPOINT_KEY;
+    use crate::policy::rollout::Teacher;
+    let line = short_case();
+    let dir = std::env::temp_dir().join(format!("fmsched-demo-ckpt-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let opts = |episodes, resume| TrainOptions {
+        algo: Algo::Dqn,
+        episodes,
+        seed: 4,
+        obs: ObsLayout::Extended,
+        init: None,
+        resume,
+        hyper: HyperParams {
+            demo: "rollout".into(),
+            demo_episodes: 1,
+            select_every: 0,
+            ..small()
+        },
+    };
+    let checks = |o: &TrainOptions| {
+        let mut n = 0;
+        train(&line, o, &dir, &mut |r| {
+            n += usize::from(matches!(r.phase, TrainPhase::Demonstrator { .. }));
+            true
+        })
+        .unwrap();
+        n
+    };
+    assert!(checks(&opts(1, false)) > 0);
+    let file = dir.join("checkpoint.safetensors");
+    let bytes = std::fs::read(&file).unwrap();
+    let head = Loaded::read_head(&file, CHECKPOINT_KEY).unwrap();
+    let named = head
+        .meta
+        .get("demonstrator")
+        .and_then(|v| v.as_str())
+        .map(String::from);
+    let named = named.expect("the checkpoint names the demonstrator");
+    assert!(Teacher::from_spec(&named).is_some(), "{named}");
+    // As an older version wrote it: the check runs again, same run.
+    let older = with_meta_edited(&bytes, |m| {
+        m.remove("demonstrator");
+    });
+    write_atomic(&file, &older).unwrap();
+    assert!(checks(&opts(2, true)) > 0);
+    let two = std::fs::read(dir.join("policy.safetensors")).unwrap();
+    // A demonstrator `rollout` never gives.
+    let odd = with_meta_edited(&bytes, |m| {
+        m.insert("demonstrator".into(), serde_json::Value::from("random"));
+    });
+    write_atomic(&file, &odd).unwrap();
+    let e = train(&line, &opts(2, true), &dir, &mut |_| true)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("demonstrator") && e.contains("random"), "{e}");
+    assert!(e.contains("checkpoint.safetensors"), "{e}");
+    // The stored one: no check, the same policy as the checked resume.
+    write_atomic(&file, &bytes).unwrap();
+    assert_eq!(checks(&opts(2, true)), 0);
+    assert_eq!(std::fs::read(dir.join("policy.safetensors")).unwrap(), two);
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -18,6 +18,7 @@ use crate::line::Line;
 use crate::policy::neural::{
     policy_bytes, write_policy, ActorKind, NeuralPolicy, PolicyMeta, PolicyTensors,
 };
+use crate::policy::rollout::Teacher;
 use crate::policy::Policy;
 use crate::sim::Sim;
 use rand::{Rng, SeedableRng};
@@ -75,6 +76,8 @@ pub(crate) struct Trainer {
     /// overwritten by the learner's own.
     pub(crate) demos: Replay,
     demo_rule: Option<Box<dyn Policy + Send>>,
+    /// What `demo_rule` is, as the checkpoint stores it.
+    demo_choice: Option<Teacher>,
     /// The policy of the best validation so far: (mean satisfaction, the
     /// episode after which it was validated, its actor tensors).
     best: Option<(f64, usize, Vec<PolicyTensors>)>,
@@ -469,18 +472,20 @@ impl Trainer {
         h: &HyperParams,
         seed: u64,
     ) -> Result<Trainer> {
-        Trainer::new_polled(line, algo, obs, h, seed, &mut |_| true)
+        Trainer::new_polled(line, algo, obs, h, seed, DemoChoice::Check, &mut |_| true)
     }
 
-    /// [`new`](Trainer::new), asking `poll` before every shift of the
-    /// demonstrator check (`TrainPhase::Demonstrator`); `Err(Cancelled)`
-    /// when it says stop.
+    /// [`new`](Trainer::new) with the demonstrator `demo`, asking `poll`
+    /// before every shift of the demonstrator check
+    /// (`TrainPhase::Demonstrator`) if there is one; `Err(Cancelled)` when
+    /// it says stop.
     pub(crate) fn new_polled(
         line: &Arc<Line>,
         algo: Algo,
         obs: ObsLayout,
         h: &HyperParams,
         seed: u64,
+        demo: DemoChoice,
         poll: &mut dyn FnMut(super::TrainPhase) -> bool,
     ) -> Result<Trainer> {
         h.validate("hyper-parameters")?;
@@ -507,12 +512,17 @@ impl Trainer {
         } else {
             0
         };
-        let mut done = 0;
-        let demo_rule = h.demonstrator_polled(line, &mut || {
-            let go = poll(super::TrainPhase::Demonstrator { done, of });
-            done += 1;
-            go
-        })?;
+        let demo_choice = match demo {
+            DemoChoice::Stored(c) => c,
+            DemoChoice::Check => {
+                let mut done = 0;
+                h.demonstrator_choice_polled(line, &mut || {
+                    let go = poll(super::TrainPhase::Demonstrator { done, of });
+                    done += 1;
+                    go
+                })?
+            }
+        };
         let dims = dims(line, obs);
         let mut rng_init = stream(seed, STREAM_INIT);
         let own = obs.robot_features(line);
@@ -529,7 +539,8 @@ impl Trainer {
             learner,
             replay: Replay::new(lay, h.replay, h.n_step, h.gamma),
             demos: Replay::new(lay, h.replay, h.n_step, h.gamma),
-            demo_rule,
+            demo_rule: demo_choice.map(Teacher::build),
+            demo_choice,
             best: None,
             rng_explore: stream(seed, STREAM_EXPLORE),
             rng_sample: stream(seed, STREAM_SAMPLE),
@@ -857,29 +868,7 @@ impl Trainer {
     }
 
     fn hyper_json(&self) -> Value {
-        let h = &self.h;
-        let mut v = json!({
-            "hidden": h.hidden, "demand_hidden": h.demand_hidden, "gamma": h.gamma,
-            "actor_lr": h.actor_lr, "critic_lr": h.critic_lr, "tau": h.tau, "batch": h.batch,
-            "replay": h.replay, "update_every": h.update_every, "warmup": h.warmup,
-            "eps_start": h.eps_start, "eps_end": h.eps_end, "eps_episodes": h.eps_episodes,
-            "gumbel_temp": h.gumbel_temp, "reward_scale": h.reward_scale,
-            "reward_rate_s": h.reward_rate_s, "no_idle": h.no_idle, "shaping": h.shaping,
-            "grad_clip": h.grad_clip, "actor_reg": h.actor_reg,
-            "demo": h.demo, "demo_episodes": h.demo_episodes, "demo_frac": h.demo_frac,
-            "bc_weight": h.bc_weight, "select_every": h.select_every,
-            "select_episodes": h.select_episodes, "select_seed": h.select_seed.to_string(),
-            "wait_hold": h.wait_hold, "n_step": h.n_step,
-        });
-        // Only when on, so that the checkpoints of runs made before the key
-        // existed still resume.
-        if h.shared_critic {
-            v["shared_critic"] = Value::from(true);
-        }
-        if h.share_actors {
-            v["share_actors"] = Value::from(true);
-        }
-        v
+        hyper_json(&self.h)
     }
 
     /// Everything needed to continue the run, as one file in memory (what
@@ -935,6 +924,7 @@ impl Trainer {
             "demos_len": self.demos.len.to_string(),
             "demos_pos": self.demos.pos.to_string(),
             "best": self.best.as_ref().map(|(score, episode, _)| json!([score, episode])),
+            "demonstrator": self.demo_choice.map(Teacher::spec),
             "opt_t": opt_t,
             "rng_explore": rng_state(&self.rng_explore),
             "rng_sample": rng_state(&self.rng_sample),
@@ -949,25 +939,15 @@ impl Trainer {
     pub(crate) fn restore(&mut self, path: &Path) -> Result<()> {
         self.drop_pending_demo();
         let mut c = Loaded::read(path, CHECKPOINT_KEY)?;
-        let same = |c: &Loaded, key: &str, want: &str| -> Result<()> {
-            let got = c.str(key)?;
-            if got != want {
+        check_same_run(&c, &self.line, self.algo, self.obs, self.seed, &self.h)?;
+        if let DemoChoice::Stored(d) = stored_demonstrator(&c, &self.h)? {
+            if d != self.demo_choice {
                 return Err(c.err(format!(
-                    "was made with {key} = {got}, this run has {want}; --resume must continue the same run"
+                    "names the demonstrator {}, this run chose {}; --resume must continue the same run",
+                    d.map_or("none".into(), Teacher::spec),
+                    self.demo_choice.map_or("none".into(), Teacher::spec)
                 )));
             }
-            Ok(())
-        };
-        same(&c, "algo", self.algo.name())?;
-        same(&c, "obs_layout", self.obs.name())?;
-        same(&c, "line_fingerprint", &self.line.fingerprint().to_string())?;
-        same(&c, "seed", &self.seed.to_string())?;
-        let want = self.hyper_json();
-        if c.meta.get("hyper") != Some(&want) {
-            return Err(c.err(format!(
-                "was made with other hyper-parameters ({}), this run has {want}",
-                c.meta.get("hyper").map_or("none".into(), |v| v.to_string())
-            )));
         }
         let params = self.learner.all_params();
         if let Some((first, _)) = params.first() {
@@ -1078,4 +1058,95 @@ impl Trainer {
         let names: Vec<String> = self.line.products.iter().map(|p| p.name.clone()).collect();
         curve::write_csv(&dir.join("curve.csv"), &names, &self.curve)
     }
+}
+
+/// Where a run's demonstrator comes from.
+pub(crate) enum DemoChoice {
+    /// Chosen now ([`HyperParams::demonstrator_choice_polled`]): for
+    /// `rollout`, the check on the line.
+    Check,
+    /// The one a resumed run's checkpoint names.
+    Stored(Option<Teacher>),
+}
+
+/// That checkpoint `c` is of the run of `line`, `algo`, `obs`, `seed` and
+/// `h`: otherwise an error naming what differs.
+pub(crate) fn check_same_run(
+    c: &Loaded,
+    line: &Line,
+    algo: Algo,
+    obs: ObsLayout,
+    seed: u64,
+    h: &HyperParams,
+) -> Result<()> {
+    let same = |key: &str, want: &str| -> Result<()> {
+        let got = c.str(key)?;
+        if got != want {
+            return Err(c.err(format!(
+                "was made with {key} = {got}, this run has {want}; --resume must continue the same run"
+            )));
+        }
+        Ok(())
+    };
+    same("algo", algo.name())?;
+    same("obs_layout", obs.name())?;
+    same("line_fingerprint", &line.fingerprint().to_string())?;
+    same("seed", &seed.to_string())?;
+    let want = hyper_json(h);
+    if c.meta.get("hyper") != Some(&want) {
+        return Err(c.err(format!(
+            "was made with other hyper-parameters ({}), this run has {want}",
+            c.meta.get("hyper").map_or("none".into(), |v| v.to_string())
+        )));
+    }
+    Ok(())
+}
+
+/// The demonstrator checkpoint `c` (of a run with `h`) names: `Check` when
+/// it names none (written before checkpoints kept it), an error when the
+/// name is no demonstrator `h.demo` gives.
+pub(crate) fn stored_demonstrator(c: &Loaded, h: &HyperParams) -> Result<DemoChoice> {
+    let choice = match c.meta.get("demonstrator") {
+        None => return Ok(DemoChoice::Check),
+        Some(Value::Null) => None,
+        Some(v) => Some(
+            v.as_str()
+                .and_then(Teacher::from_spec)
+                .ok_or_else(|| c.err(format!("demonstrator {v} is no demonstrator")))?,
+        ),
+    };
+    if !h.gives_demonstrator(choice) {
+        return Err(c.err(format!(
+            "names the demonstrator {}, which demo = {} does not give",
+            choice.map_or("none".into(), Teacher::spec),
+            h.demo
+        )));
+    }
+    Ok(DemoChoice::Stored(choice))
+}
+
+/// The hyper-parameters as a checkpoint records them.
+fn hyper_json(h: &HyperParams) -> Value {
+    let mut v = json!({
+        "hidden": h.hidden, "demand_hidden": h.demand_hidden, "gamma": h.gamma,
+        "actor_lr": h.actor_lr, "critic_lr": h.critic_lr, "tau": h.tau, "batch": h.batch,
+        "replay": h.replay, "update_every": h.update_every, "warmup": h.warmup,
+        "eps_start": h.eps_start, "eps_end": h.eps_end, "eps_episodes": h.eps_episodes,
+        "gumbel_temp": h.gumbel_temp, "reward_scale": h.reward_scale,
+        "reward_rate_s": h.reward_rate_s, "no_idle": h.no_idle, "shaping": h.shaping,
+        "grad_clip": h.grad_clip, "actor_reg": h.actor_reg,
+        "demo": h.demo, "demo_episodes": h.demo_episodes, "demo_frac": h.demo_frac,
+        "bc_weight": h.bc_weight, "select_every": h.select_every,
+        "select_episodes": h.select_episodes, "select_seed": h.select_seed.to_string(),
+        "wait_hold": h.wait_hold, "n_step": h.n_step,
+    });
+    // Only when on, so that the checkpoints of runs made before the key
+    // existed still resume.
+    if h.shared_critic {
+        v["shared_critic"] = Value::from(true);
+    }
+    if h.share_actors {
+        v["share_actors"] = Value::from(true);
+    }
+    v
 }

@@ -75,6 +75,45 @@ pub const CHECK_SEED: u64 = 710_000;
 /// [`BASE_SHIFTS`], then the planner and its base on [`CHECK_SHIFTS`].
 pub const TEACHER_SHIFTS: u64 = (RuleKind::ALL.len() as u64 - 1) * BASE_SHIFTS + 2 * CHECK_SHIFTS;
 
+/// The learners' default demonstrator on a line
+/// ([`Rollout::teacher_choice_polled`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Teacher {
+    /// The planner over this rule ([`Rollout::over`]).
+    Planner(RuleKind),
+    /// The rule itself: the planner did not beat it.
+    Rule(RuleKind),
+}
+
+impl Teacher {
+    /// As a demonstrator spec (the training key `demo`): `rollout:RULE` or
+    /// `RULE`.
+    pub fn spec(self) -> String {
+        match self {
+            Teacher::Planner(k) => format!("rollout:{}", k.name()),
+            Teacher::Rule(k) => k.name().to_string(),
+        }
+    }
+
+    /// From [`spec`](Teacher::spec)'s form; `None` for anything else
+    /// (`random` included: it never demonstrates).
+    pub fn from_spec(spec: &str) -> Option<Teacher> {
+        let rule = |s: &str| RuleKind::from_name(s).filter(|k| *k != RuleKind::Random);
+        match spec.strip_prefix("rollout:") {
+            Some(base) => rule(base).map(Teacher::Planner),
+            None => rule(spec).map(Teacher::Rule),
+        }
+    }
+
+    /// The demonstrator itself.
+    pub fn build(self) -> Box<dyn Policy + Send> {
+        match self {
+            Teacher::Planner(base) => Box::new(Rollout::over(base)),
+            Teacher::Rule(base) => Box::new(Rule::new(base)),
+        }
+    }
+}
+
 /// Satisfaction of `policy` on the shift `seed` of `line`.
 fn shift_satisfaction<P: Policy + ?Sized>(line: &Arc<Line>, policy: &mut P, seed: u64) -> f64 {
     let mut sim = Sim::new(line.clone(), seed);
@@ -318,14 +357,30 @@ impl Rollout {
         line: &Arc<Line>,
         poll: &mut dyn FnMut() -> bool,
     ) -> Option<Box<dyn Policy + Send>> {
-        let mut planner = Rollout::over(Rollout::best_base_polled(line, poll)?);
-        let base = planner.base();
-        let p = mean_satisfaction(line, &mut planner, CHECK_SEED, CHECK_SHIFTS, poll)?;
+        Rollout::teacher_choice_polled(line, poll).map(Teacher::build)
+    }
+
+    /// What [`teacher_for_polled`](Rollout::teacher_for_polled) chooses,
+    /// without building it: a deterministic function of the line, which a
+    /// training checkpoint stores so that a resumed run need not check
+    /// again.
+    pub fn teacher_choice_polled(
+        line: &Arc<Line>,
+        poll: &mut dyn FnMut() -> bool,
+    ) -> Option<Teacher> {
+        let base = Rollout::best_base_polled(line, poll)?;
+        let p = mean_satisfaction(
+            line,
+            &mut Rollout::over(base),
+            CHECK_SEED,
+            CHECK_SHIFTS,
+            poll,
+        )?;
         let r = mean_satisfaction(line, &mut Rule::new(base), CHECK_SEED, CHECK_SHIFTS, poll)?;
         Some(if p > r {
-            Box::new(planner)
+            Teacher::Planner(base)
         } else {
-            Box::new(Rule::new(base))
+            Teacher::Rule(base)
         })
     }
 
