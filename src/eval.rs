@@ -60,6 +60,18 @@ pub fn write_atomic_with(
     path: &std::path::Path,
     write: impl FnOnce(&mut dyn std::io::Write) -> std::io::Result<()>,
 ) -> Result<()> {
+    write_pending(path, write)?.finish()
+}
+
+/// The first half of [`write_atomic_with`]: the temporary file written, not
+/// yet flushed to the disk nor renamed. [`Pending::finish`] does the rest
+/// (on another thread, if the caller does not need to wait for the disk);
+/// dropped unfinished, the temporary file is removed and `path` keeps the
+/// file it had.
+pub fn write_pending(
+    path: &std::path::Path,
+    write: impl FnOnce(&mut dyn std::io::Write) -> std::io::Result<()>,
+) -> Result<Pending> {
     let dir = match path.parent() {
         Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
         _ => std::path::PathBuf::from("."),
@@ -71,27 +83,67 @@ pub fn write_atomic_with(
     static COUNTER: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
     let n = COUNTER.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
     let tmp = dir.join(format!(".{name}.tmp.{}.{n}", std::process::id()));
-    let result = (|| -> std::io::Result<()> {
-        let mut f = std::fs::OpenOptions::new()
-            .write(true)
-            .create_new(true)
-            .open(&tmp)?;
-        write(&mut f)?;
-        f.sync_all()?;
-        drop(f);
-        std::fs::rename(&tmp, path)
-    })();
-    match result {
-        Ok(()) => {
-            // Make the rename durable; a failure here leaves a complete file.
-            if let Ok(d) = std::fs::File::open(&dir) {
-                let _ = d.sync_all();
+    let mut pending = Pending {
+        file: None,
+        tmp,
+        path: path.to_path_buf(),
+        dir,
+    };
+    let opened = std::fs::OpenOptions::new()
+        .write(true)
+        .create_new(true)
+        .open(&pending.tmp);
+    let mut f = opened.map_err(|e| Error::io(path.display(), e))?;
+    // From here on, dropping `pending` removes the temporary file.
+    let written = write(&mut f);
+    pending.file = Some(f);
+    written.map_err(|e| Error::io(path.display(), e))?;
+    Ok(pending)
+}
+
+/// A file written by [`write_pending`], waiting to be made durable and
+/// renamed into place.
+#[derive(Debug)]
+pub struct Pending {
+    file: Option<std::fs::File>,
+    tmp: std::path::PathBuf,
+    path: std::path::PathBuf,
+    dir: std::path::PathBuf,
+}
+
+impl Pending {
+    /// The temporary file fsynced, renamed over the target, the directory
+    /// fsynced: a crash before the rename leaves the old file, after it the
+    /// new one.
+    pub fn finish(mut self) -> Result<()> {
+        let f = self
+            .file
+            .take()
+            .expect("a pending file is open until finished");
+        let result = f.sync_all().and_then(|()| {
+            drop(f);
+            std::fs::rename(&self.tmp, &self.path)
+        });
+        match result {
+            Ok(()) => {
+                // Renamed: nothing left to remove.
+                self.tmp.clear();
+                // Make the rename durable; a failure here leaves a complete file.
+                if let Ok(d) = std::fs::File::open(&self.dir) {
+                    let _ = d.sync_all();
+                }
+                Ok(())
             }
-            Ok(())
+            Err(e) => Err(Error::io(self.path.display(), e)),
         }
-        Err(e) => {
-            let _ = std::fs::remove_file(&tmp);
-            Err(Error::io(path.display(), e))
+    }
+}
+
+impl Drop for Pending {
+    fn drop(&mut self) {
+        self.file = None;
+        if !self.tmp.as_os_str().is_empty() {
+            let _ = std::fs::remove_file(&self.tmp);
         }
     }
 }
@@ -638,6 +690,39 @@ pub fn paired(
 mod tests {
     use super::*;
     use crate::policy::rules::{Rule, RuleKind};
+
+    /// A pending file is nowhere under its name until finished, and
+    /// dropped unfinished it leaves the old file and no temporary one.
+    #[test]
+    fn a_pending_file_replaces_the_old_one_only_when_finished() {
+        let dir = std::env::temp_dir().join(format!("fmsched-pending-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("f.bin");
+        let entries = || std::fs::read_dir(&dir).unwrap().count();
+        write_atomic(&path, b"old").unwrap();
+        let p = write_pending(&path, |w| w.write_all(b"new")).unwrap();
+        assert_eq!(std::fs::read(&path).unwrap(), b"old");
+        assert_eq!(entries(), 2, "the temporary file beside the old one");
+        drop(p);
+        assert_eq!(std::fs::read(&path).unwrap(), b"old");
+        assert_eq!(entries(), 1, "no temporary file left");
+        let p = write_pending(&path, |w| w.write_all(b"new")).unwrap();
+        std::thread::spawn(move || p.finish())
+            .join()
+            .unwrap()
+            .unwrap();
+        assert_eq!(std::fs::read(&path).unwrap(), b"new");
+        assert_eq!(entries(), 1);
+        // A failed write leaves nothing behind either.
+        let e = write_pending(&path, |_| Err(std::io::Error::other("disk full"))).unwrap_err();
+        assert!(
+            e.to_string().contains("f.bin") && e.to_string().contains("disk full"),
+            "{e}"
+        );
+        assert_eq!(entries(), 1);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 
     #[test]
     fn t_quantiles() {

@@ -179,6 +179,17 @@ fn resume_ends_where_an_uninterrupted_run_does() {
         let (straight, split) = (dir("straight"), dir("split"));
         run(&line, &opts(algo, 4, 9), &straight);
         run(&line, &opts(algo, 2, 9), &split);
+        // The checkpoint is in place when `train` returns (its flush and
+        // rename run beside the next episode, and the run's end waits).
+        let names: Vec<String> = std::fs::read_dir(&split)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        assert!(!names.iter().any(|n| n.contains(".tmp.")), "{names:?}");
+        let ckpt = std::fs::read(split.join("checkpoint.safetensors")).unwrap();
+        let n = u64::from_le_bytes(ckpt[..8].try_into().unwrap()) as usize;
+        let header = String::from_utf8_lossy(&ckpt[8..8 + n]);
+        assert!(header.contains(r#"\"episode\":\"2\""#), "{header:.300}");
         let mut o = opts(algo, 4, 9);
         o.resume = true;
         let s = run(&line, &o, &split);

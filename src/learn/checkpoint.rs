@@ -16,7 +16,7 @@ use std::collections::{BTreeMap, HashMap};
 use std::io::Write;
 use std::path::Path;
 
-pub(crate) use crate::eval::{write_atomic, write_atomic_with};
+pub(crate) use crate::eval::write_atomic;
 
 /// Remove the temporary files of [`write_atomic`] (and of the policy
 /// writer) for `names` in `dir` that a process no longer running left
@@ -180,11 +180,23 @@ impl<'a> TensorSet<'a> {
         Ok(out)
     }
 
-    /// Stream the file to `path` ([`write_atomic_with`]), with `meta` as
-    /// the single metadata entry `key`.
+    /// Stream the file to `path` ([`crate::eval::write_atomic_with`]), with
+    /// `meta` as the single metadata entry `key`.
+    #[cfg(test)]
     pub(crate) fn write_file(&self, path: &Path, key: &str, meta: &Value) -> Result<()> {
+        self.write_pending(path, key, meta)?.finish()
+    }
+
+    /// The file `write_file` writes, up to its temporary file: written but
+    /// not yet flushed to the disk nor renamed ([`crate::eval::write_pending`]).
+    pub(crate) fn write_pending(
+        &self,
+        path: &Path,
+        key: &str,
+        meta: &Value,
+    ) -> Result<crate::eval::Pending> {
         let header = self.header(key, meta)?;
-        write_atomic_with(path, |w| self.write(&header, w))
+        crate::eval::write_pending(path, |w| self.write(&header, w))
     }
 }
 

@@ -282,6 +282,7 @@ pub fn train(
                     // The episode counts; its validation does not.
                     t.curve.push(row);
                     t.save(out_dir)?;
+                    t.wait_saved()?;
                     return Err(Error::Cancelled);
                 }
                 Err(e) => return Err(e),
@@ -296,12 +297,14 @@ pub fn train(
             if saved_at != t.episode {
                 t.save(out_dir)?;
             }
+            t.wait_saved()?;
             return Err(Error::Cancelled);
         }
     }
     if saved_at != t.episode {
         t.save(out_dir)?;
     }
+    t.wait_saved()?;
     Ok(summary(&t, transferred))
 }
 

@@ -585,3 +585,48 @@ fn a_checkpoint_names_its_demonstrator_and_a_resume_checks_only_without_it() {
     assert_eq!(std::fs::read(dir.join("policy.safetensors")).unwrap(), two);
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// A save leaves the checkpoint's flush and rename to a thread of its own;
+/// waiting puts the file in place, and the next save waits first.
+#[test]
+fn a_save_finishes_the_checkpoint_beside_the_next_episode() {
+    use super::checkpoint::Loaded;
+    use super::trainer::CHECKPOINT_KEY;
+    let line = short_case();
+    let h = HyperParams {
+        demo: "none".into(),
+        select_every: 0,
+        ..small()
+    };
+    let dir = std::env::temp_dir().join(format!("fmsched-async-save-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let mut t = Trainer::new(&line, Algo::Dqn, ObsLayout::Extended, &h, 1).unwrap();
+    let file = dir.join("checkpoint.safetensors");
+    for episode in 1..=2 {
+        let row = t.play_episode().unwrap();
+        t.curve.push(row);
+        t.save(&dir).unwrap();
+        assert!(
+            t.finishing.is_some(),
+            "the checkpoint's finish is left to a thread"
+        );
+        t.wait_saved().unwrap();
+        assert!(t.finishing.is_none());
+        let c = Loaded::read_head(&file, CHECKPOINT_KEY).unwrap();
+        assert_eq!(c.u64("episode").unwrap(), episode);
+        let temps = std::fs::read_dir(&dir)
+            .unwrap()
+            .filter(|e| {
+                e.as_ref()
+                    .unwrap()
+                    .file_name()
+                    .to_string_lossy()
+                    .contains(".tmp.")
+            })
+            .count();
+        assert_eq!(temps, 0);
+    }
+    drop(t);
+    std::fs::remove_dir_all(&dir).unwrap();
+}

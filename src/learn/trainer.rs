@@ -103,6 +103,9 @@ pub(crate) struct Trainer {
     pub(crate) planned: usize,
     /// The phases of the episode being played, so far.
     phases: Phases,
+    /// The last checkpoint's flush to the disk and rename, going on beside
+    /// the next episode (see [`Trainer::save`]).
+    pub(crate) finishing: Option<std::thread::JoinHandle<Result<()>>>,
 }
 
 impl Drop for Trainer {
@@ -111,6 +114,9 @@ impl Drop for Trainer {
             // Stopped at its next epoch; nothing it played is kept.
             p.cancel();
         }
+        // The files of a run that ends with an error are in place, or the
+        // old ones are, when the trainer is gone.
+        let _ = self.wait_saved();
     }
 }
 
@@ -556,6 +562,7 @@ impl Trainer {
             pending_demo: None,
             planned: usize::MAX,
             phases: Phases::default(),
+            finishing: None,
         })
     }
 
@@ -1037,8 +1044,16 @@ impl Trainer {
 
     /// Write the policy, the checkpoint and the curve into `dir`; the
     /// time it takes (but the CSV's own) becomes the last row's `save_s`.
+    /// Write the run's files into `dir`, each atomically. The checkpoint's
+    /// flush to the disk and its rename into place (half of its time: it
+    /// holds both replay rings, up to 790 MB on the six-robot line) go on
+    /// on a thread of their own beside the next episode;
+    /// [`wait_saved`](Trainer::wait_saved) waits for them, as the next save
+    /// and the end of a run do. A run stopped before they are done resumes
+    /// from the checkpoint before, to the same result.
     pub(crate) fn save(&mut self, dir: &Path) -> Result<()> {
         let started = Instant::now();
+        self.wait_saved()?;
         // Not known yet where the checkpoint holds the row.
         let last = self.curve.len().checked_sub(1);
         if let Some(p) = last.and_then(|i| self.curve[i].phases.as_mut()) {
@@ -1046,10 +1061,28 @@ impl Trainer {
         }
         let (meta, tensors) = self.policy()?;
         write_policy(&dir.join("policy.safetensors"), &meta, &tensors)?;
-        // Streamed into the file: a checkpoint holds the replay rings (144
-        // MB on a six-robot line), which are not copied in memory first.
+        // Streamed into the file: a checkpoint holds the replay rings, which
+        // are not copied in memory first.
         let (ts, meta) = self.checkpoint_parts()?;
-        ts.write_file(&dir.join("checkpoint.safetensors"), CHECKPOINT_KEY, &meta)?;
+        let pending =
+            ts.write_pending(&dir.join("checkpoint.safetensors"), CHECKPOINT_KEY, &meta)?;
+        drop(ts);
+        let (tx, rx) = std::sync::mpsc::channel();
+        let spawned = std::thread::Builder::new()
+            .name("fmsched-save".into())
+            .spawn(move || match rx.recv() {
+                Ok(p) => crate::eval::Pending::finish(p),
+                Err(_) => Ok(()),
+            });
+        match spawned {
+            Ok(h) => {
+                tx.send(pending)
+                    .expect("the save thread waits for its file");
+                self.finishing = Some(h);
+            }
+            // No thread to spare: finish it here.
+            Err(_) => pending.finish()?,
+        }
         let title = format!("{} on {}", self.algo.name(), self.line.name);
         curve::write_png(&dir.join("curve.png"), &self.curve, &title)?;
         if let Some(p) = last.and_then(|i| self.curve[i].phases.as_mut()) {
@@ -1057,6 +1090,17 @@ impl Trainer {
         }
         let names: Vec<String> = self.line.products.iter().map(|p| p.name.clone()).collect();
         curve::write_csv(&dir.join("curve.csv"), &names, &self.curve)
+    }
+
+    /// Wait for the last checkpoint to be in place (see
+    /// [`save`](Trainer::save)); its error, if writing it failed.
+    pub(crate) fn wait_saved(&mut self) -> Result<()> {
+        match self.finishing.take() {
+            Some(h) => h
+                .join()
+                .unwrap_or_else(|_| Err(Error::Train("the checkpoint's writer panicked".into()))),
+            None => Ok(()),
+        }
     }
 }
 
