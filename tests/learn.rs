@@ -321,6 +321,8 @@ fn bad_training_keys_are_refused_by_name() {
         ("training: {no_idle: 3}\n", "training.no_idle"),
         ("training: {demo: fifo}\n", "training.demo"),
         ("training: {demo: random}\n", "training.demo"),
+        ("training: {demo: \"rollout:random\"}\n", "training.demo"),
+        ("training: {demo: \"rollout:fifo\"}\n", "training.demo"),
         ("training: {demo_frac: 1.5}\n", "training.demo_frac"),
         (
             "training: {select_episodes: 0}\n",

@@ -384,16 +384,10 @@ impl HyperParams {
         unit("eps_start", self.eps_start, false)?;
         unit("eps_end", self.eps_end, false)?;
         unit("demo_frac", self.demo_frac, false)?;
-        let rule_ok = |name: &str| {
-            crate::policy::rules::RuleKind::from_name(name)
-                .is_some_and(|k| k != crate::policy::rules::RuleKind::Random)
-        };
-        let planner_base = self.demo.strip_prefix("rollout:");
         if self.demo != "none"
             && self.demo != "rollout"
             && self.demo != "random"
-            && !planner_base.is_some_and(rule_ok)
-            && !rule_ok(&self.demo)
+            && crate::policy::rollout::Teacher::from_spec(&self.demo).is_none()
         {
             return Err(bad(
                 &f("demo"),

@@ -874,10 +874,6 @@ impl Trainer {
         Ok((meta, tensors))
     }
 
-    fn hyper_json(&self) -> Value {
-        hyper_json(&self.h)
-    }
-
     /// Everything needed to continue the run, as one file in memory (what
     /// [`save`](Trainer::save) streams into its file).
     #[cfg(test)]
@@ -921,7 +917,7 @@ impl Trainer {
             "line_name": self.line.name,
             "line_fingerprint": self.line.fingerprint().to_string(),
             "seed": self.seed.to_string(),
-            "hyper": self.hyper_json(),
+            "hyper": hyper_json(&self.h),
             "episode": self.episode.to_string(),
             "updates": self.updates.to_string(),
             "epochs": self.epochs.to_string(),
