@@ -1038,15 +1038,14 @@ impl Trainer {
         Ok(())
     }
 
-    /// Write the policy, the checkpoint and the curve into `dir`; the
-    /// time it takes (but the CSV's own) becomes the last row's `save_s`.
-    /// Write the run's files into `dir`, each atomically. The checkpoint's
-    /// flush to the disk and its rename into place (half of its time: it
-    /// holds both replay rings, up to 790 MB on the six-robot line) go on
-    /// on a thread of their own beside the next episode;
-    /// [`wait_saved`](Trainer::wait_saved) waits for them, as the next save
-    /// and the end of a run do. A run stopped before they are done resumes
-    /// from the checkpoint before, to the same result.
+    /// Write the policy, the checkpoint and the curve into `dir`, each
+    /// atomically; the time it takes (but the CSV's own) becomes the last
+    /// row's `save_s`. The checkpoint's flush to the disk and its rename
+    /// into place (half of its time: it holds both replay rings, up to 790
+    /// MB on the six-robot line) go on on a thread of their own beside the
+    /// next episode; [`wait_saved`](Trainer::wait_saved) waits for them, as
+    /// the next save and the end of a run do. A run stopped before they are
+    /// done resumes from the checkpoint before, to the same result.
     pub(crate) fn save(&mut self, dir: &Path) -> Result<()> {
         let started = Instant::now();
         self.wait_saved()?;
