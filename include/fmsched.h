@@ -1175,8 +1175,9 @@ enum FmsStatus fms_train_options_default(struct FmsTrainOptions *out,
 
 /**
  * Train a policy for `line` and write `policy.safetensors` (loadable with
- * `fms_policy_load`), `checkpoint.safetensors`, `curve.csv` and `curve.png`
- * into the directory `out_dir` (NUL-terminated UTF-8; created if needed),
+ * `fms_policy_load`), `checkpoint.safetensors` with the replay's segment
+ * files under `replay/`, `curve.csv` and `curve.png` into the directory
+ * `out_dir` (NUL-terminated UTF-8; created if needed),
  * each file atomically, so they stay valid whatever happens. The network
  * sizes and learning rates come from the line's `training:` section, else
  * the paper's defaults. `progress` may be NULL; `user_data` is passed to it

@@ -212,6 +212,71 @@ fn resume_ends_where_an_uninterrupted_run_does() {
     }
 }
 
+/// With rings smaller than an episode's records (they wrap inside an
+/// episode and between saves), a resumed run still ends at the bytes of
+/// an uninterrupted one, and the run's `replay` folder holds exactly the
+/// segment files its checkpoint names, fewer records than two rings' worth
+/// more than the rings hold.
+#[test]
+fn a_resume_after_the_rings_wrapped_ends_where_an_uninterrupted_run_does() {
+    let line = tiny(2, 2, "");
+    let small = |episodes| {
+        let mut o = opts(Algo::ModifiedMaddpg, episodes, 5);
+        o.hyper.replay = 320;
+        o
+    };
+    let (straight, split) = (dir("wrap-straight"), dir("wrap-split"));
+    run(&line, &small(4), &straight);
+    run(&line, &small(2), &split);
+    let mut o = small(4);
+    o.resume = true;
+    run(&line, &o, &split);
+    assert_eq!(policy_bytes(&straight), policy_bytes(&split));
+    for out in [&straight, &split] {
+        let ckpt = std::fs::read(out.join("checkpoint.safetensors")).unwrap();
+        let n = u64::from_le_bytes(ckpt[..8].try_into().unwrap()) as usize;
+        let header: serde_json::Value = serde_json::from_slice(&ckpt[8..8 + n]).unwrap();
+        assert!(
+            !header
+                .as_object()
+                .unwrap()
+                .keys()
+                .any(|k| k.ends_with(".data")),
+            "the rings are not inside the checkpoint"
+        );
+        let meta: serde_json::Value = serde_json::from_str(
+            header["__metadata__"]["fmsched.checkpoint"]
+                .as_str()
+                .unwrap(),
+        )
+        .unwrap();
+        let num = |k: &str| meta[k].as_str().unwrap().parse::<u64>().unwrap();
+        assert_eq!(num("replay_len"), 320);
+        assert!(num("replay_pushed") > 320, "the ring has wrapped");
+        let mut named = Vec::new();
+        for ring in ["replay", "demos"] {
+            let list = meta[format!("{ring}_segments")].as_array().unwrap();
+            let count =
+                |s: &serde_json::Value| s["count"].as_str().unwrap().parse::<u64>().unwrap();
+            let held: u64 = list.iter().map(count).sum();
+            // Only the oldest segment may hold records the ring has lost.
+            let len = num(&format!("{ring}_len"));
+            assert!(
+                held >= len && held - len < list.first().map_or(1, count),
+                "{ring}"
+            );
+            named.extend(list.iter().map(|s| s["file"].as_str().unwrap().to_string()));
+        }
+        named.sort();
+        let mut files: Vec<String> = std::fs::read_dir(out.join("replay"))
+            .unwrap()
+            .map(|e| format!("replay/{}", e.unwrap().file_name().to_string_lossy()))
+            .collect();
+        files.sort();
+        assert_eq!(files, named);
+    }
+}
+
 /// A run with one critic for both robots resumes to the bytes of an
 /// uninterrupted one, is not the per-robot critics' run (which may not
 /// resume it), and the algorithms without per-robot critics refuse it.

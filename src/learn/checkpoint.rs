@@ -1,9 +1,10 @@
 //! Checkpoints: everything a run needs to continue bit for bit — every
 //! network (online and target), the optimizers' moments and step counts, the
-//! replay ring, the random streams' positions, the episode counter and the
-//! training curve — in one safetensors file. All metadata sits in a single
-//! JSON entry (`fmsched.checkpoint`) so that the file's bytes do not depend
-//! on hash-map order.
+//! random streams' positions, the episode counter, the training curve and
+//! the list of the replay rings' segment files (`super::segments`) — in one
+//! safetensors file. All metadata sits in a single JSON entry
+//! (`fmsched.checkpoint`) so that the file's bytes do not depend on
+//! hash-map order.
 
 use super::nets::{set_values, values, Adam, CResult};
 use crate::error::{Error, Result};
@@ -24,6 +25,12 @@ pub(crate) use crate::eval::write_atomic;
 /// writing there) is left alone; on systems without `/proc` nothing is
 /// removed. Returns how many were removed.
 pub(crate) fn remove_stale_temps(dir: &Path, names: &[&str]) -> usize {
+    remove_stale_temps_where(dir, |name| names.contains(&name))
+}
+
+/// [`remove_stale_temps`] for the temporary files of every target name
+/// `ours` accepts.
+pub(crate) fn remove_stale_temps_where(dir: &Path, ours: impl Fn(&str) -> bool) -> usize {
     let Ok(entries) = std::fs::read_dir(dir) else {
         return 0;
     };
@@ -34,11 +41,15 @@ pub(crate) fn remove_stale_temps(dir: &Path, names: &[&str]) -> usize {
     for e in entries.flatten() {
         let file = e.file_name();
         let Some(file) = file.to_str() else { continue };
-        let pid = names.iter().find_map(|n| {
-            let rest = file.strip_prefix(&format!(".{n}.tmp"))?;
-            let rest = rest.strip_prefix('.').unwrap_or(rest);
-            rest.split('.').next()?.parse::<u32>().ok()
-        });
+        // `.NAME.tmp.PID.N` (write_atomic) or `.NAME.tmpPID.png` (plots).
+        let pid = file
+            .strip_prefix('.')
+            .and_then(|f| f.split_once(".tmp"))
+            .filter(|(name, _)| ours(name))
+            .and_then(|(_, rest)| {
+                let rest = rest.strip_prefix('.').unwrap_or(rest);
+                rest.split('.').next()?.parse::<u32>().ok()
+            });
         if let Some(pid) = pid {
             let alive = pid == std::process::id() || Path::new(&format!("/proc/{pid}")).exists();
             if !alive && std::fs::remove_file(e.path()).is_ok() {

@@ -16,6 +16,7 @@ mod hyper;
 mod maddpg;
 mod nets;
 mod replay;
+mod segments;
 mod trainer;
 mod transfer;
 
@@ -182,6 +183,7 @@ pub fn train(
     // Temporary files a killed run left behind (a resumed run is the usual
     // case, but any run writing here may clean them).
     checkpoint::remove_stale_temps(out_dir, &OUTPUT_FILES);
+    segments::remove_stale_temps(out_dir);
     // What a call from the demonstrator check reports beside its phase.
     let before_first = EpisodeReport {
         episode: 0,

@@ -88,6 +88,11 @@ pub(crate) struct Replay {
     pub(crate) len: usize,
     /// Where the next record goes.
     pub(crate) pos: usize,
+    /// Records stored since the ring was made (the overwritten included):
+    /// record `g` of the run sits at position `g % cap` while it is in the
+    /// ring, and the checkpoint's segment files name records by `g`
+    /// (`learn::segments`).
+    pub(crate) pushed: u64,
     /// Steps of the returns a sampled row carries: its next state is the
     /// record `n_step` on (or the one after the end of its shift).
     pub(crate) n_step: usize,
@@ -105,6 +110,7 @@ impl Replay {
             data: Vec::new(),
             len: 0,
             pos: 0,
+            pushed: 0,
             n_step: n_step.max(1),
             gamma: gamma as f32,
         }
@@ -154,6 +160,7 @@ impl Replay {
         }
         self.pos = (self.pos + 1) % self.cap;
         self.len = (self.len + 1).min(self.cap);
+        self.pushed += 1;
     }
 
     /// Store a record given in the ring's own layout (one stride of floats,
@@ -167,6 +174,7 @@ impl Replay {
         self.data[self.pos * st..(self.pos + 1) * st].copy_from_slice(rec);
         self.pos = (self.pos + 1) % self.cap;
         self.len = (self.len + 1).min(self.cap);
+        self.pushed += 1;
     }
 
     /// The `i`-th record stored, oldest first, while the ring has not
@@ -187,6 +195,7 @@ impl Replay {
             .copy_from_slice(&other.data[newest * st..(newest + 1) * st]);
         self.pos = (self.pos + 1) % self.cap;
         self.len = (self.len + 1).min(self.cap);
+        self.pushed += 1;
     }
 
     /// `n` records drawn uniformly (with replacement) from `rng`.

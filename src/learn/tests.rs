@@ -630,3 +630,60 @@ fn a_save_finishes_the_checkpoint_beside_the_next_episode() {
     drop(t);
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// A checkpoint with the rings inside (before they went into segment
+/// files) still resumes: the rings come back position by position, the
+/// next save writes every record they hold as segments, and the run goes
+/// on to the bytes of the run that never stopped.
+#[test]
+fn a_checkpoint_with_the_rings_inside_resumes_and_saves_them_as_segments() {
+    let line = short_case();
+    // A ring smaller than two episodes' records, so that it has wrapped.
+    let h = HyperParams {
+        replay: 200,
+        select_every: 0,
+        ..small()
+    };
+    let dir = std::env::temp_dir().join(format!("fmsched-rings-inside-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let file = dir.join("checkpoint.safetensors");
+    let mut straight =
+        Trainer::new(&line, Algo::ModifiedMaddpg, ObsLayout::Extended, &h, 4).unwrap();
+    for _ in 0..2 {
+        let row = straight.play_episode().unwrap();
+        straight.curve.push(row);
+    }
+    assert_eq!(straight.replay.len, 200, "the ring has wrapped");
+    assert!(straight.demos.len > 0);
+    super::checkpoint::write_atomic(&file, &straight.checkpoint_bytes_rings_inside().unwrap())
+        .unwrap();
+    let same_rings = |a: &Trainer, b: &Trainer| {
+        for (x, y) in [(&a.replay, &b.replay), (&a.demos, &b.demos)] {
+            assert_eq!((x.len, x.pos), (y.len, y.pos));
+            assert_eq!(y.pushed % y.cap as u64, y.pos as u64);
+            assert!(x.data == y.data);
+        }
+    };
+    let mut old = Trainer::new(&line, Algo::ModifiedMaddpg, ObsLayout::Extended, &h, 4).unwrap();
+    old.restore(&file).unwrap();
+    same_rings(&straight, &old);
+    assert!(!dir.join(super::segments::DIR).exists());
+    old.save(&dir).unwrap();
+    old.wait_saved().unwrap();
+    let mut new = Trainer::new(&line, Algo::ModifiedMaddpg, ObsLayout::Extended, &h, 4).unwrap();
+    new.restore(&file).unwrap();
+    same_rings(&straight, &new);
+    let segments = std::fs::read_dir(dir.join(super::segments::DIR))
+        .unwrap()
+        .count();
+    assert!(segments >= 2, "{segments} segment files");
+    for t in [&mut straight, &mut new] {
+        let row = t.play_episode().unwrap();
+        t.curve.push(row);
+    }
+    let (_, a) = straight.policy().unwrap();
+    let (_, b) = new.policy().unwrap();
+    assert!(a.iter().zip(&b).all(|(x, y)| x.data == y.data) && a.len() == b.len());
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -11,6 +11,7 @@ use super::hyper::HyperParams;
 use super::maddpg::Maddpg;
 use super::nets::{values, CResult};
 use super::replay::{Layout, Replay};
+use super::segments::{self, RingFiles};
 use super::Algo;
 use crate::env::{self, ObsLayout};
 use crate::error::{Error, Result};
@@ -106,6 +107,9 @@ pub(crate) struct Trainer {
     /// The last checkpoint's flush to the disk and rename, going on beside
     /// the next episode (see [`Trainer::save`]).
     pub(crate) finishing: Option<std::thread::JoinHandle<Result<()>>>,
+    /// The segment files that hold each ring's records (`replay`, then
+    /// `demos`) as of the last save or restore (see [`super::segments`]).
+    ring_files: [RingFiles; 2],
 }
 
 impl Drop for Trainer {
@@ -563,6 +567,7 @@ impl Trainer {
             planned: usize::MAX,
             phases: Phases::default(),
             finishing: None,
+            ring_files: Default::default(),
         })
     }
 
@@ -882,8 +887,23 @@ impl Trainer {
         ts.serialize(CHECKPOINT_KEY, &meta)
     }
 
-    /// The checkpoint's tensors (the replay rings borrowed, not copied) and
-    /// its metadata.
+    /// The checkpoint as fmsched wrote it before the rings went into
+    /// segment files: both rings inside, in ring order (`replay.data`,
+    /// `demos.data`), no segment list and no record count.
+    #[cfg(test)]
+    pub(crate) fn checkpoint_bytes_rings_inside(&self) -> Result<Vec<u8>> {
+        let (mut ts, mut meta) = self.checkpoint_parts()?;
+        for (name, ring) in segments::RINGS.into_iter().zip([&self.replay, &self.demos]) {
+            ts.put(format!("{name}.data"), vec![ring.data.len()], &ring.data);
+            let m = meta.as_object_mut().expect("an object");
+            m.remove(&format!("{name}_pushed"));
+            m.remove(&format!("{name}_segments"));
+        }
+        ts.serialize(CHECKPOINT_KEY, &meta)
+    }
+
+    /// The checkpoint's tensors and its metadata, which names the segment
+    /// files of the rings as [`ring_files`](Trainer::ring_files) lists them.
     fn checkpoint_parts(&self) -> Result<(TensorSet<'_>, Value)> {
         let mut ts = TensorSet::default();
         for (name, v) in self.learner.all_params() {
@@ -894,16 +914,6 @@ impl Trainer {
             ts.put_adam(opt);
             opt_t.insert(opt.name.clone(), Value::from(opt.t.to_string()));
         }
-        ts.put(
-            "replay.data".into(),
-            vec![self.replay.data.len()],
-            &self.replay.data,
-        );
-        ts.put(
-            "demos.data".into(),
-            vec![self.demos.data.len()],
-            &self.demos.data,
-        );
         if let Some((_, _, best)) = &self.best {
             for t in best {
                 ts.put(format!("best.{}", t.name), t.shape.clone(), &t.data);
@@ -924,8 +934,12 @@ impl Trainer {
             "wall_s": self.wall_s(),
             "replay_len": self.replay.len.to_string(),
             "replay_pos": self.replay.pos.to_string(),
+            "replay_pushed": self.replay.pushed.to_string(),
+            "replay_segments": self.ring_files[0].to_json(),
             "demos_len": self.demos.len.to_string(),
             "demos_pos": self.demos.pos.to_string(),
+            "demos_pushed": self.demos.pushed.to_string(),
+            "demos_segments": self.ring_files[1].to_json(),
             "best": self.best.as_ref().map(|(score, episode, _)| json!([score, episode])),
             "demonstrator": self.demo_choice.map(Teacher::spec),
             "opt_t": opt_t,
@@ -978,23 +992,47 @@ impl Trainer {
                 .ok_or_else(|| c.err(format!("optimizer {} step count missing", opt.name)))?;
             c.load_adam(opt, t)?;
         }
-        for (name, ring) in [("replay", &mut self.replay), ("demos", &mut self.demos)] {
+        let dir = path.parent().unwrap_or(Path::new("."));
+        let rings = [&mut self.replay, &mut self.demos];
+        for (k, (name, ring)) in segments::RINGS.into_iter().zip(rings).enumerate() {
             let len = c.u64(&format!("{name}_len"))? as usize;
             let pos = c.u64(&format!("{name}_pos"))? as usize;
-            let stride = ring.lay.stride();
             let key = format!("{name}.data");
-            let n = c
-                .tensors
-                .get(&key)
-                .map(|(s, _)| s.iter().product::<usize>())
-                .unwrap_or(0);
-            let data = c.take(&key, &[n])?;
-            if len > ring.cap || pos >= ring.cap || data.len() != len * stride {
-                return Err(c.err(format!("{name} contents do not fit the replay size")));
-            }
-            ring.data = data;
-            ring.len = len;
-            ring.pos = pos;
+            self.ring_files[k] = match c.meta.get(&format!("{name}_segments")).cloned() {
+                Some(list) => {
+                    let pushed = c.u64(&format!("{name}_pushed"))?;
+                    if pos as u64 != pushed % ring.cap as u64 {
+                        return Err(c.err(format!("{name} contents do not fit the replay size")));
+                    }
+                    RingFiles::load(&c, name, &list, ring, dir, (pushed, len))?
+                }
+                // Written before the rings went into segment files: the
+                // ring in the checkpoint itself, in ring order. Record `g`
+                // sits at `g % cap`, so a full ring has stored `cap + pos`
+                // records as far as the numbering goes; the next save
+                // writes all of them as segments.
+                None => {
+                    let stride = ring.lay.stride();
+                    let n = c
+                        .tensors
+                        .get(&key)
+                        .map(|(s, _)| s.iter().product::<usize>())
+                        .unwrap_or(0);
+                    let data = c.take(&key, &[n])?;
+                    if len > ring.cap || pos >= ring.cap || data.len() != len * stride {
+                        return Err(c.err(format!("{name} contents do not fit the replay size")));
+                    }
+                    ring.data = data;
+                    ring.len = len;
+                    ring.pos = pos;
+                    ring.pushed = if len == ring.cap {
+                        (ring.cap + pos) as u64
+                    } else {
+                        len as u64
+                    };
+                    RingFiles::default()
+                }
+            };
         }
         self.best = match c.meta.get("best").cloned() {
             None | Some(Value::Null) => None,
@@ -1040,11 +1078,13 @@ impl Trainer {
 
     /// Write the policy, the checkpoint and the curve into `dir`, each
     /// atomically; the time it takes (but the CSV's own) becomes the last
-    /// row's `save_s`. The checkpoint's flush to the disk and its rename
-    /// into place (half of its time: it holds both replay rings, up to 790
-    /// MB on the six-robot line) go on on a thread of their own beside the
-    /// next episode; [`wait_saved`](Trainer::wait_saved) waits for them, as
-    /// the next save and the end of a run do. A run stopped before they are
+    /// row's `save_s`. The replay rings' records stored since the last save
+    /// go into new segment files under `dir/replay` ([`super::segments`]),
+    /// which the checkpoint names. Their flush to the disk and renames into
+    /// place, then the checkpoint's, then the removal of the segments it no
+    /// longer names, go on on a thread of their own beside the next
+    /// episode; [`wait_saved`](Trainer::wait_saved) waits for them, as the
+    /// next save and the end of a run do. A run stopped before they are
     /// done resumes from the checkpoint before, to the same result.
     pub(crate) fn save(&mut self, dir: &Path) -> Result<()> {
         let started = Instant::now();
@@ -1056,27 +1096,58 @@ impl Trainer {
         }
         let (meta, tensors) = self.policy()?;
         write_policy(&dir.join("policy.safetensors"), &meta, &tensors)?;
-        // Streamed into the file: a checkpoint holds the replay rings, which
-        // are not copied in memory first.
+        // The rings' records stored since the last save, as new segment
+        // files; the checkpoint names them and the older ones still live.
+        let mut files = Vec::new();
+        let mut pending = Vec::new();
+        for (k, (name, ring)) in segments::RINGS
+            .into_iter()
+            .zip([&self.replay, &self.demos])
+            .enumerate()
+        {
+            let (list, p) = self.ring_files[k].write_new(name, ring, dir)?;
+            files.push(list);
+            pending.extend(p);
+        }
+        self.ring_files = [files.remove(0), files.remove(0)];
+        let keep: Vec<String> = self
+            .ring_files
+            .iter()
+            .flat_map(|r| r.files().map(str::to_string))
+            .collect();
         let (ts, meta) = self.checkpoint_parts()?;
-        let pending =
-            ts.write_pending(&dir.join("checkpoint.safetensors"), CHECKPOINT_KEY, &meta)?;
+        pending.push(ts.write_pending(
+            &dir.join("checkpoint.safetensors"),
+            CHECKPOINT_KEY,
+            &meta,
+        )?);
         drop(ts);
-        let (tx, rx) = std::sync::mpsc::channel();
+        // The segments first, then the checkpoint that names them; the
+        // files it no longer names go once it is in place.
+        let run_dir = dir.to_path_buf();
+        let finish = move |pending: Vec<crate::eval::Pending>| -> Result<()> {
+            for p in pending {
+                p.finish()?;
+            }
+            segments::remove_unlisted(&run_dir, keep.iter().map(String::as_str));
+            Ok(())
+        };
+        let (tx, rx) = std::sync::mpsc::channel::<Vec<crate::eval::Pending>>();
+        let finish_there = finish.clone();
         let spawned = std::thread::Builder::new()
             .name("fmsched-save".into())
             .spawn(move || match rx.recv() {
-                Ok(p) => crate::eval::Pending::finish(p),
+                Ok(p) => finish_there(p),
                 Err(_) => Ok(()),
             });
         match spawned {
             Ok(h) => {
                 tx.send(pending)
-                    .expect("the save thread waits for its file");
+                    .expect("the save thread waits for its files");
                 self.finishing = Some(h);
             }
-            // No thread to spare: finish it here.
-            Err(_) => pending.finish()?,
+            // No thread to spare: finish them here.
+            Err(_) => finish(pending)?,
         }
         let title = format!("{} on {}", self.algo.name(), self.line.name);
         curve::write_png(&dir.join("curve.png"), &self.curve, &title)?;

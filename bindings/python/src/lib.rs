@@ -1199,7 +1199,7 @@ fn agent_loop_rust(
 // ---------------------------------------------------------------- train
 
 /// Train a policy on `line` and write `out/{policy.safetensors,
-/// checkpoint.safetensors, curve.csv, curve.png}` (atomically), as
+/// checkpoint.safetensors, replay/, curve.csv, curve.png}` (atomically), as
 /// `fmsched train` does. `hyper` overrides the line's `training:` keys
 /// (the same names). `progress(report)` is called after every episode
 /// with a dict (episode, episodes, reward, satisfaction, produced,

@@ -40,8 +40,8 @@ pub struct TrainArgs {
     /// Seed of every random stream of the run.
     #[arg(long, short, default_value_t = 0)]
     pub seed: u64,
-    /// Output directory (policy.safetensors, checkpoint.safetensors,
-    /// curve.csv, curve.png).
+    /// Output directory (policy.safetensors, checkpoint.safetensors and
+    /// replay/, curve.csv, curve.png).
     #[arg(long, short)]
     pub out: PathBuf,
     /// Observation layout of the actors: paper, extended or team (extended
