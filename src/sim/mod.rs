@@ -113,6 +113,49 @@ pub struct Step {
     pub done: bool,
 }
 
+/// A machine's state besides its [`MachineState`] (which the plant state
+/// borrows as one slice).
+#[derive(Debug, Clone, Copy)]
+struct Mach {
+    op: Op,
+    was_ready: bool,
+    status: MachineStatus,
+    /// The robot of the task in progress, and the type it loads (`-1`:
+    /// none).
+    task_robot: u32,
+    task_load: i32,
+    /// Time left of a timed operation held by a failure.
+    op_left: f64,
+    ready_since: f64,
+    status_since: f64,
+    time_in: [f64; 5],
+}
+
+impl Default for Mach {
+    fn default() -> Mach {
+        Mach {
+            op: Op::Idle,
+            was_ready: false,
+            status: MachineStatus::Starved,
+            task_robot: 0,
+            task_load: -1,
+            op_left: 0.0,
+            ready_since: 0.0,
+            status_since: 0.0,
+            time_in: [0.0; 5],
+        }
+    }
+}
+
+/// A robot's time statistics.
+#[derive(Debug, Clone, Copy, Default)]
+struct RobotStat {
+    busy_s: f64,
+    travel_s: f64,
+    busy_since: f64,
+    travel_since: f64,
+}
+
 #[derive(Debug, Clone, Copy)]
 enum Event {
     OpEnd(usize),
@@ -132,7 +175,9 @@ pub struct Sim {
     done: bool,
     // Machines (plant-state layout).
     ms: Vec<MachineState>,
-    op: Vec<Op>,
+    /// Per machine, the rest of its state (one array: the status refresh
+    /// and the event handlers read one pointer, not one per field).
+    mach: Vec<Mach>,
     /// When each pending event happens (`INF`: none), in the order
     /// simultaneous events take: operation ends by machine, then failures and
     /// repairs by machine (from `toggles`), robot arrivals by robot (from
@@ -145,12 +190,7 @@ pub struct Sim {
     toggles: usize,
     travels: usize,
     orders: usize,
-    op_left: Vec<f64>,
     fail_rng: Vec<Stream>,
-    task_robot: Vec<u32>,
-    task_load: Vec<i32>,
-    ready_since: Vec<f64>,
-    was_ready: Vec<bool>,
     // Buffers: unclaimed parts, physical parts, unclaimed free slots.
     buf_parts: Vec<u32>,
     buf_phys: Vec<u32>,
@@ -171,8 +211,6 @@ pub struct Sim {
     demand_rng: Stream,
     next_order_type: usize,
     // Statistics.
-    status: Vec<MachineStatus>,
-    status_since: Vec<f64>,
     /// Machines whose status may have changed since the last refresh.
     dirty: u64,
     /// Machines with a feasible task (as of the last refresh).
@@ -180,11 +218,8 @@ pub struct Sim {
     /// Per buffer: the machines whose finished part may go into it (a
     /// change of its free slots can block or unblock them).
     feeders: Vec<u64>,
-    time_in: Vec<[f64; 5]>,
-    robot_busy_s: Vec<f64>,
-    robot_travel_s: Vec<f64>,
-    robot_busy_since: Vec<f64>,
-    robot_travel_since: Vec<f64>,
+    /// Per robot, the time statistics.
+    rstat: Vec<RobotStat>,
     d_sc: f64,
     ppl_unit_s: f64,
     d_sc_at_epoch: f64,
@@ -213,6 +248,44 @@ pub struct Sim {
     out_of_events: bool,
 }
 
+/// Machine `j`'s status and whether it is ready, from its state `ms` and
+/// operation `op` and the buffers' free slots and unclaimed parts.
+#[inline(always)]
+fn status_of(
+    line: &Line,
+    ms: MachineState,
+    op: Op,
+    buf_free: &[u32],
+    buf_parts_total: &[u32],
+    j: usize,
+) -> (MachineStatus, bool) {
+    let status = if ms.up == 0 {
+        MachineStatus::Down
+    } else if op.timed() {
+        MachineStatus::Busy
+    } else if op != Op::Idle {
+        // A robot is on its way (or waits for a repair).
+        MachineStatus::Waiting
+    } else if ms.finished == 1 {
+        let unload = match line.dest(ms.product as usize, j) {
+            Dest::Sink => true,
+            Dest::Buffer(b) => buf_free[b] > 0,
+        };
+        if unload {
+            MachineStatus::Waiting
+        } else {
+            MachineStatus::Blocked
+        }
+    } else if ms.product < 0 && j > 0 && buf_parts_total[j - 1] == 0 {
+        MachineStatus::Starved
+    } else {
+        MachineStatus::Waiting
+    };
+    // Ready: up, unassigned, empty or finished.
+    let ready = ms.up == 1 && ms.assigned == 0 && (ms.product < 0 || ms.finished == 1);
+    (status, ready)
+}
+
 impl Sim {
     /// A simulator of `line` for the episode `seed`, run to its first epoch.
     pub fn new(line: Arc<Line>, seed: u64) -> Sim {
@@ -231,21 +304,16 @@ impl Sim {
             t: 0.0,
             done: false,
             ms: vec![MachineState::default(); m],
-            op: vec![Op::Idle; m],
+            mach: vec![Mach::default(); m],
             // Padded with never-set slots to whole lanes of `next_event`.
             times: vec![INF; (2 * m + n + n_orders).next_multiple_of(LANES)],
             orders_end: 2 * m + n + n_orders,
             toggles: m,
             travels: 2 * m,
             orders: 2 * m + n,
-            op_left: vec![0.0; m],
             fail_rng: (0..m)
                 .map(|j| Stream::new(seed, rng::machine_stream(j)))
                 .collect(),
-            task_robot: vec![0; m],
-            task_load: vec![-1; m],
-            ready_since: vec![0.0; m],
-            was_ready: vec![false; m],
             buf_parts: vec![0; nb * n_l],
             buf_phys: vec![0; nb * n_l],
             buf_free: vec![0; nb],
@@ -259,8 +327,6 @@ impl Sim {
             released: vec![0.0; n_l],
             demand_rng: Stream::new(seed, rng::DEMAND_STREAM),
             next_order_type: 0,
-            status: vec![MachineStatus::Starved; m],
-            status_since: vec![0.0; m],
             dirty: 0,
             task_bits: 0,
             feeders: (0..nb)
@@ -273,11 +339,7 @@ impl Sim {
                         .fold(0u64, |acc, j| acc | 1 << j)
                 })
                 .collect(),
-            time_in: vec![[0.0; 5]; m],
-            robot_busy_s: vec![0.0; n],
-            robot_travel_s: vec![0.0; n],
-            robot_busy_since: vec![0.0; n],
-            robot_travel_since: vec![0.0; n],
+            rstat: vec![RobotStat::default(); n],
             d_sc: 0.0,
             ppl_unit_s: line.ppl_unit_s(),
             d_sc_at_epoch: 0.0,
@@ -314,19 +376,19 @@ impl Sim {
                 finished: 0,
                 product: -1,
             };
-            self.op[j] = Op::Idle;
+            self.mach[j].op = Op::Idle;
             self.times[j] = INF;
-            self.op_left[j] = 0.0;
+            self.mach[j].op_left = 0.0;
             self.fail_rng[j] = Stream::new(seed, rng::machine_stream(j));
             self.times[self.toggles + j] = match line.machines[j].mtbf_s {
                 Some(mtbf) => self.fail_rng[j].exponential(mtbf),
                 None => INF,
             };
-            self.task_load[j] = -1;
-            self.ready_since[j] = 0.0;
-            self.was_ready[j] = false;
-            self.time_in[j] = [0.0; 5];
-            self.status_since[j] = 0.0;
+            self.mach[j].task_load = -1;
+            self.mach[j].ready_since = 0.0;
+            self.mach[j].was_ready = false;
+            self.mach[j].time_in = [0.0; 5];
+            self.mach[j].status_since = 0.0;
         }
         for b in 0..line.n_buffers() {
             let mut sum = 0;
@@ -345,8 +407,8 @@ impl Sim {
             self.robot_free_at[r] = 0.0;
             self.robot_busy[r] = 0;
             self.times[self.travels + r] = INF;
-            self.robot_busy_s[r] = 0.0;
-            self.robot_travel_s[r] = 0.0;
+            self.rstat[r].busy_s = 0.0;
+            self.rstat[r].travel_s = 0.0;
         }
         self.acted = 0;
         self.waiting = 0;
@@ -387,8 +449,9 @@ impl Sim {
         self.refresh();
         if let Some(rec) = trace.as_deref_mut() {
             rec.events.clear();
-            rec.status.clone_from(&self.status);
-            for (machine, &status) in self.status.iter().enumerate() {
+            rec.status.clear();
+            rec.status.extend(self.mach.iter().map(|mc| mc.status));
+            for (machine, status) in self.mach.iter().map(|mc| mc.status).enumerate() {
                 rec.events.push(TraceEvent {
                     time_s: 0.0,
                     kind: TraceKind::Status { machine, status },
@@ -442,18 +505,13 @@ impl Sim {
             t,
             done,
             ms,
-            op,
+            mach,
             times,
             orders_end,
             toggles,
             travels,
             orders,
-            op_left,
             fail_rng,
-            task_robot,
-            task_load,
-            ready_since,
-            was_ready,
             buf_parts,
             buf_phys,
             buf_free,
@@ -467,16 +525,10 @@ impl Sim {
             released,
             demand_rng,
             next_order_type,
-            status,
-            status_since,
             dirty,
             task_bits,
             feeders,
-            time_in,
-            robot_busy_s,
-            robot_travel_s,
-            robot_busy_since,
-            robot_travel_since,
+            rstat,
             d_sc,
             ppl_unit_s,
             d_sc_at_epoch,
@@ -542,7 +594,7 @@ impl Sim {
     }
     /// When machine `j` last became ready (docs/model.md §9, fcfs-backlog), seconds.
     pub fn ready_since(&self, j: usize) -> f64 {
-        self.ready_since[j]
+        self.mach[j].ready_since
     }
     /// Parts of type `l` in the line (initial parts included): in, not yet out.
     pub fn wip(&self, l: usize) -> f64 {
@@ -556,35 +608,35 @@ impl Sim {
     /// `D_sc` so far: time the bottleneck stood still while it could work.
     fn d_sc_now(&self) -> f64 {
         let sc = self.line.bottleneck;
-        if self.status[sc] == MachineStatus::Busy {
+        if self.mach[sc].status == MachineStatus::Busy {
             self.d_sc
         } else {
-            self.d_sc + (self.t - self.status_since[sc])
+            self.d_sc + (self.t - self.mach[sc].status_since)
         }
     }
 
     /// Seconds machine `j` has spent in each [`MachineStatus`] so far.
     pub fn time_in_status(&self, j: usize) -> [f64; 5] {
-        let mut t = self.time_in[j];
-        t[self.status[j] as usize] += self.t - self.status_since[j];
+        let mut t = self.mach[j].time_in;
+        t[self.mach[j].status as usize] += self.t - self.mach[j].status_since;
         t
     }
 
     /// Seconds robot `r` has spent on tasks, and travelling, so far.
     pub fn robot_times(&self, r: usize) -> (f64, f64) {
-        let mut busy = self.robot_busy_s[r];
-        let mut travel = self.robot_travel_s[r];
+        let mut busy = self.rstat[r].busy_s;
+        let mut travel = self.rstat[r].travel_s;
         if self.robot_busy[r] == 1 {
-            busy += self.t - self.robot_busy_since[r];
+            busy += self.t - self.rstat[r].busy_since;
             if self.times[self.travels + r] < INF {
-                travel += self.t - self.robot_travel_since[r];
+                travel += self.t - self.rstat[r].travel_since;
             }
         }
         (busy, travel)
     }
     /// How machine `j` spends the current moment.
     pub fn machine_status(&self, j: usize) -> MachineStatus {
-        self.status[j]
+        self.mach[j].status
     }
     /// The current decision epoch, counted from 0 over the episode (the
     /// `epoch` of a trace's decisions).
@@ -679,8 +731,9 @@ impl Sim {
     fn record_statuses(&mut self) {
         let t = self.t;
         if let Some(rec) = self.trace.0.as_deref_mut() {
-            rec.status.resize(self.status.len(), MachineStatus::Starved);
-            for (machine, (&now, last)) in self.status.iter().zip(&mut rec.status).enumerate() {
+            rec.status.resize(self.mach.len(), MachineStatus::Starved);
+            let now = self.mach.iter().map(|mc| mc.status);
+            for (machine, (now, last)) in now.zip(&mut rec.status).enumerate() {
                 if now != *last {
                     *last = now;
                     rec.events.push(TraceEvent {
@@ -699,7 +752,10 @@ impl Sim {
     #[cold]
     #[inline(never)]
     fn record_start(&mut self, j: usize, op: Op) {
-        let (robot, product) = (self.task_robot[j] as usize, self.ms[j].product as usize);
+        let (robot, product) = (
+            self.mach[j].task_robot as usize,
+            self.ms[j].product as usize,
+        );
         self.record(match op {
             Op::Unloading => TraceKind::UnloadStart {
                 machine: j,
@@ -890,8 +946,8 @@ impl Sim {
         let line = &*self.line;
         let n_l = line.n_products();
         self.ms[j].assigned = 1;
-        self.task_robot[j] = robot as u32;
-        self.task_load[j] = load.map_or(-1, |l| l as i32);
+        self.mach[j].task_robot = robot as u32;
+        self.mach[j].task_load = load.map_or(-1, |l| l as i32);
         self.dirty |= 1 << j;
         if self.ms[j].finished == 1 {
             if let Dest::Buffer(b) = line.dest(self.ms[j].product as usize, j) {
@@ -913,7 +969,7 @@ impl Sim {
         }
         self.robot_busy[robot] = 1;
         self.idle &= !(1 << robot);
-        self.robot_busy_since[robot] = self.t;
+        self.rstat[robot].busy_since = self.t;
         self.robot_task[robot] = j as u32;
         let dist =
             (self.robot_machine[robot] as i64 - j as i64).unsigned_abs() as f64 * line.travel_s;
@@ -932,9 +988,9 @@ impl Sim {
                 from: s.robot_machine[robot] as usize,
                 to: j,
             });
-            self.op[j] = Op::AwaitRobot;
+            self.mach[j].op = Op::AwaitRobot;
             self.times[self.travels + robot] = self.t + dist;
-            self.robot_travel_since[robot] = self.t;
+            self.rstat[robot].travel_since = self.t;
         } else {
             self.begin_service::<T>(j);
         }
@@ -1074,65 +1130,64 @@ impl Sim {
     }
 
     fn refresh_dirty(&mut self) {
-        let mut dirty = std::mem::take(&mut self.dirty) & bits_below(self.ms.len());
-        let bottleneck = self.line.bottleneck;
+        // The fields read once, into locals: the loop reads each machine's
+        // state through one pointer and keeps the flags and D_sc in registers.
+        let Sim {
+            line,
+            t,
+            ms,
+            mach,
+            buf_free,
+            buf_parts_total,
+            dirty,
+            task_bits,
+            d_sc,
+            ..
+        } = self;
+        let line = &**line;
+        let t = *t;
+        let mut dirty = std::mem::take(dirty) & bits_below(ms.len());
+        let bottleneck = line.bottleneck;
+        let mut bits = *task_bits;
         while dirty != 0 {
             let j = dirty.trailing_zeros() as usize;
             dirty &= dirty - 1;
-            let (status, ready) = self.compute_status(j);
-            if ready && !self.was_ready[j] {
-                self.ready_since[j] = self.t;
+            let mc = &mut mach[j];
+            let (status, ready) = status_of(line, ms[j], mc.op, buf_free, buf_parts_total, j);
+            if ready && !mc.was_ready {
+                mc.ready_since = t;
             }
-            self.was_ready[j] = ready;
+            mc.was_ready = ready;
             // A ready machine has a task unless it is blocked or starved.
             if ready && status == MachineStatus::Waiting {
-                self.task_bits |= 1 << j;
+                bits |= 1 << j;
             } else {
-                self.task_bits &= !(1 << j);
+                bits &= !(1 << j);
             }
-            let old = self.status[j];
+            let old = mc.status;
             if status != old {
-                let dt = self.t - self.status_since[j];
-                self.time_in[j][old as usize] += dt;
+                let dt = t - mc.status_since;
+                mc.time_in[old as usize] += dt;
                 if j == bottleneck && old != MachineStatus::Busy {
-                    self.d_sc += dt;
+                    *d_sc += dt;
                 }
-                self.status_since[j] = self.t;
-                self.status[j] = status;
+                mc.status_since = t;
+                mc.status = status;
             }
         }
+        *task_bits = bits;
     }
 
     /// Machine `j`'s status and whether it is ready, from the state alone.
-    #[inline(always)]
     fn compute_status(&self, j: usize) -> (MachineStatus, bool) {
-        let ms = self.ms[j];
-        let op = self.op[j];
-        let status = if ms.up == 0 {
-            MachineStatus::Down
-        } else if op.timed() {
-            MachineStatus::Busy
-        } else if op != Op::Idle {
-            // A robot is on its way (or waits for a repair).
-            MachineStatus::Waiting
-        } else if ms.finished == 1 {
-            let unload = match self.line.dest(ms.product as usize, j) {
-                Dest::Sink => true,
-                Dest::Buffer(b) => self.buf_free[b] > 0,
-            };
-            if unload {
-                MachineStatus::Waiting
-            } else {
-                MachineStatus::Blocked
-            }
-        } else if ms.product < 0 && j > 0 && self.buf_parts_total[j - 1] == 0 {
-            MachineStatus::Starved
-        } else {
-            MachineStatus::Waiting
-        };
-        // Ready: up, unassigned, empty or finished.
-        let ready = ms.up == 1 && ms.assigned == 0 && (ms.product < 0 || ms.finished == 1);
-        (status, ready)
+        status_of(
+            &self.line,
+            self.ms[j],
+            self.mach[j].op,
+            &self.buf_free,
+            &self.buf_parts_total,
+            j,
+        )
     }
 
     fn handle<const T: bool>(&mut self, e: Event) {
@@ -1144,7 +1199,7 @@ impl Sim {
             Event::Toggle(j) => self.toggle::<T>(j),
             Event::Arrive(r) => {
                 self.times[self.travels + r] = INF;
-                self.robot_travel_s[r] += self.t - self.robot_travel_since[r];
+                self.rstat[r].travel_s += self.t - self.rstat[r].travel_since;
                 let j = self.robot_task[r] as usize;
                 self.robot_machine[r] = j as u32;
                 self.note::<T>(|_| TraceKind::Arrival {
@@ -1191,8 +1246,8 @@ impl Sim {
         if self.ms[j].up == 1 {
             self.ms[j].up = 0;
             self.note::<T>(|_| TraceKind::Failure { machine: j });
-            if self.op[j].timed() {
-                self.op_left[j] = self.times[j] - self.t;
+            if self.mach[j].op.timed() {
+                self.mach[j].op_left = self.times[j] - self.t;
                 self.times[j] = INF;
             }
             self.times[self.toggles + j] = self.t + self.fail_rng[j].exponential(mttr);
@@ -1200,9 +1255,9 @@ impl Sim {
             self.ms[j].up = 1;
             self.note::<T>(|_| TraceKind::Repair { machine: j });
             self.times[self.toggles + j] = self.t + self.fail_rng[j].exponential(mtbf);
-            if self.op[j].timed() {
-                self.times[j] = self.t + self.op_left[j];
-            } else if self.op[j] == Op::AwaitRepair {
+            if self.mach[j].op.timed() {
+                self.times[j] = self.t + self.mach[j].op_left;
+            } else if self.mach[j].op == Op::AwaitRepair {
                 self.begin_service::<T>(j);
             }
         }
@@ -1213,11 +1268,11 @@ impl Sim {
         if T {
             self.record_start(j, op);
         }
-        self.op[j] = op;
+        self.mach[j].op = op;
         if self.ms[j].up == 1 {
             self.times[j] = self.t + duration;
         } else {
-            self.op_left[j] = duration;
+            self.mach[j].op_left = duration;
             self.times[j] = INF;
         }
     }
@@ -1226,7 +1281,7 @@ impl Sim {
     fn begin_service<const T: bool>(&mut self, j: usize) {
         self.dirty |= 1 << j;
         if self.ms[j].up == 0 {
-            self.op[j] = Op::AwaitRepair;
+            self.mach[j].op = Op::AwaitRepair;
         } else if self.ms[j].finished == 1 {
             let d = self.line.machines[j].unload_s;
             self.start_op::<T>(j, Op::Unloading, d);
@@ -1236,7 +1291,7 @@ impl Sim {
     }
 
     fn start_load<const T: bool>(&mut self, j: usize) {
-        let l = self.task_load[j];
+        let l = self.mach[j].task_load;
         debug_assert!(l >= 0);
         let n_l = self.line.n_products();
         if j > 0 {
@@ -1254,35 +1309,35 @@ impl Sim {
     }
 
     fn finish_task<const T: bool>(&mut self, j: usize) {
-        let r = self.task_robot[j] as usize;
+        let r = self.mach[j].task_robot as usize;
         self.note::<T>(|_| TraceKind::TaskEnd {
             robot: r,
             machine: j,
         });
         self.robot_busy[r] = 0;
         self.idle |= 1 << r;
-        self.robot_busy_s[r] += self.t - self.robot_busy_since[r];
+        self.rstat[r].busy_s += self.t - self.rstat[r].busy_since;
         self.ms[j].assigned = 0;
-        self.task_load[j] = -1;
+        self.mach[j].task_load = -1;
     }
 
     fn op_end_at<const T: bool>(&mut self, j: usize) {
         self.times[j] = INF;
         self.dirty |= 1 << j;
-        match self.op[j] {
+        match self.mach[j].op {
             Op::Processing => {
                 self.note::<T>(|s| TraceKind::ProcessingEnd {
                     machine: j,
                     product: s.ms[j].product as usize,
                 });
                 self.ms[j].finished = 1;
-                self.op[j] = Op::Idle;
+                self.mach[j].op = Op::Idle;
             }
             Op::Unloading => {
                 let l = self.ms[j].product as usize;
                 self.note::<T>(|s| TraceKind::UnloadEnd {
                     machine: j,
-                    robot: s.task_robot[j] as usize,
+                    robot: s.mach[j].task_robot as usize,
                     product: l,
                 });
                 match self.line.dest(l, j) {
@@ -1312,8 +1367,8 @@ impl Sim {
                 }
                 self.ms[j].product = -1;
                 self.ms[j].finished = 0;
-                self.op[j] = Op::Idle;
-                if self.task_load[j] >= 0 {
+                self.mach[j].op = Op::Idle;
+                if self.mach[j].task_load >= 0 {
                     self.start_load::<T>(j);
                 } else {
                     self.finish_task::<T>(j);
@@ -1323,7 +1378,7 @@ impl Sim {
                 let l = self.ms[j].product as usize;
                 self.note::<T>(|s| TraceKind::LoadEnd {
                     machine: j,
-                    robot: s.task_robot[j] as usize,
+                    robot: s.mach[j].task_robot as usize,
                     product: l,
                 });
                 let d = self.line.machines[j].processing_s[l];
@@ -1357,10 +1412,10 @@ impl Sim {
         if self.dirty == 0 {
             for j in 0..line.n_machines() {
                 let (status, ready) = self.compute_status(j);
-                if status != self.status[j] || ready != self.was_ready[j] {
+                if status != self.mach[j].status || ready != self.mach[j].was_ready {
                     return Err(format!(
                         "machine {j}: status {:?} (ready {}) is stale, the state says {status:?} (ready {ready})",
-                        self.status[j], self.was_ready[j]
+                        self.mach[j].status, self.mach[j].was_ready
                     ));
                 }
                 let task = ready && status == MachineStatus::Waiting;
@@ -1440,9 +1495,11 @@ impl Sim {
             let on_machines = self.ms.iter().filter(|s| s.product == l as i32).count();
             // A part claimed from the source but not yet loaded is in neither.
             let from_source_pending = (self.ms[0].assigned == 1
-                && self.task_load[0] == l as i32
-                && matches!(self.op[0], Op::AwaitRobot | Op::AwaitRepair | Op::Unloading))
-                as usize;
+                && self.mach[0].task_load == l as i32
+                && matches!(
+                    self.mach[0].op,
+                    Op::AwaitRobot | Op::AwaitRepair | Op::Unloading
+                )) as usize;
             let lhs = self.released[l];
             let rhs =
                 self.produced[l] + in_bufs as f64 + on_machines as f64 + from_source_pending as f64;
