@@ -182,12 +182,16 @@ fn best_on_machine<S: RuleInput + ?Sized>(sim: &S, j: usize, mask: &[bool]) -> O
     let n_l = line.n_products();
     let base = j * (n_l + 1);
     let ps = sim.plant();
+    // The row and the per-type arrays as slices of `n_l`: one bounds check
+    // each, not one per type.
+    let row = &mask[base..base + n_l + 1];
+    let (demand, produced) = (&ps.demand[..n_l], &ps.produced[..n_l]);
     let mut best: Option<(f64, usize)> = None;
     for l in 0..n_l {
-        if !mask[base + l] {
+        if !row[l] {
             continue;
         }
-        let mut key = ps.demand[l] - ps.produced[l];
+        let mut key = demand[l] - produced[l];
         if j == 0 {
             key -= sim.wip(l);
         }
@@ -195,8 +199,7 @@ fn best_on_machine<S: RuleInput + ?Sized>(sim: &S, j: usize, mask: &[bool]) -> O
             best = Some((key, base + l));
         }
     }
-    best.map(|(_, a)| a)
-        .or(mask[base + n_l].then_some(base + n_l))
+    best.map(|(_, a)| a).or(row[n_l].then_some(base + n_l))
 }
 
 /// The next assignment of a workcenter-initiated rule on the state `sim`

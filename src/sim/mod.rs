@@ -218,6 +218,9 @@ pub struct Sim {
     /// Per buffer: the machines whose finished part may go into it (a
     /// change of its free slots can block or unblock them).
     feeders: Vec<u64>,
+    /// `routes[j * L + l]`: type `l` is routed through machine `j` (the
+    /// line's routing by machine, for the masks). Shared by the copies.
+    routes: Arc<[bool]>,
     /// Per robot, the time statistics.
     rstat: Vec<RobotStat>,
     d_sc: f64,
@@ -329,6 +332,10 @@ impl Sim {
             next_order_type: 0,
             dirty: 0,
             task_bits: 0,
+            routes: (0..m)
+                .flat_map(|j| (0..n_l).map(move |l| (l, j)))
+                .map(|(l, j)| line.routed(l, j))
+                .collect(),
             feeders: (0..nb)
                 .map(|b| {
                     (0..m)
@@ -499,18 +506,18 @@ impl Sim {
         macro_rules! copy {
             ($($f:ident),* $(,)?) => { $( self.$f.clone_from(&other.$f); )* };
         }
+        // What only the line decides is copied only from another line's
+        // simulator.
+        if !Arc::ptr_eq(&self.line, &other.line) {
+            copy!(line, orders_end, toggles, travels, orders, feeders, routes, ppl_unit_s);
+        }
         copy!(
-            line,
             seed,
             t,
             done,
             ms,
             mach,
             times,
-            orders_end,
-            toggles,
-            travels,
-            orders,
             fail_rng,
             buf_parts,
             buf_phys,
@@ -527,10 +534,8 @@ impl Sim {
             next_order_type,
             dirty,
             task_bits,
-            feeders,
             rstat,
             d_sc,
-            ppl_unit_s,
             d_sc_at_epoch,
             total_reward,
             decisions,
@@ -819,14 +824,30 @@ impl Sim {
         }
         // Only machines with a feasible task have a non-empty row (the
         // statuses are fresh: every act and epoch ends with a refresh).
+        // Such a machine is ready and, holding a finished part, can unload
+        // it (its status is waiting, not blocked): its row is what
+        // `env::machine_mask_row` writes, each type it can load (routed
+        // through it, an unclaimed part upstream) and unload only when it
+        // holds a finished part.
         debug_assert_eq!(self.dirty, 0);
-        let ps = self.plant_state();
-        let lp1 = line.n_products() + 1;
+        let n_l = line.n_products();
+        let lp1 = n_l + 1;
         let mut bits = self.task_bits;
         while bits != 0 {
             let j = bits.trailing_zeros() as usize;
             bits &= bits - 1;
-            env::machine_mask_row(line, &ps, j, &mut out[j * lp1..(j + 1) * lp1]);
+            let row = &mut out[j * lp1..(j + 1) * lp1];
+            let (loads, unload) = row.split_at_mut(n_l);
+            let routes = &self.routes[j * n_l..(j + 1) * n_l];
+            if j == 0 {
+                loads.copy_from_slice(routes);
+            } else {
+                let parts = &self.buf_parts[(j - 1) * n_l..j * n_l];
+                for ((slot, &routed), &x) in loads.iter_mut().zip(routes).zip(parts) {
+                    *slot = routed && x > 0;
+                }
+            }
+            unload[0] = self.ms[j].finished == 1;
         }
     }
 
@@ -1510,5 +1531,97 @@ impl Sim {
             }
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::path::Path;
+
+    /// The mask from the task flags is the full check's
+    /// (`env::action_mask` on the plant state), for every pending robot
+    /// at every epoch of whole shifts on every example line, with the
+    /// invariants checked after every action, on copies and resampled
+    /// futures too.
+    #[test]
+    fn the_mask_from_the_task_flags_is_the_full_check() {
+        let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/examples/lines");
+        let mut files: Vec<_> = std::fs::read_dir(dir)
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .filter(|p| p.extension().is_some_and(|x| x == "yaml"))
+            .collect();
+        files.sort();
+        assert!(files.len() >= 3);
+        let check = |sim: &mut Sim, at: &str| {
+            sim.check_invariants()
+                .unwrap_or_else(|e| panic!("{at}: {e}"));
+        };
+        for (i, file) in files.iter().enumerate() {
+            let mut line = crate::config::load_line(Path::new(file)).unwrap();
+            line.horizon_s = line.horizon_s.min(4.0 * 3600.0);
+            let line = Arc::new(line);
+            let mut sim = Sim::new(line.clone(), 11 + i as u64);
+            let mut copy = Sim::new(line.clone(), 0);
+            let mut mask = vec![false; line.n_actions()];
+            let mut want = vec![false; line.n_actions()];
+            let mut step = 0u64;
+            while !sim.done() {
+                check(&mut sim, &format!("{file:?} step {step}"));
+                for k in 0..sim.pending().len() {
+                    let r = sim.pending()[k] as usize;
+                    sim.action_mask(r, &mut mask);
+                    // The mask from the task flags is the full check's.
+                    env::action_mask(&line, &sim.plant_state(), r, &mut want);
+                    assert_eq!(mask, want, "{file:?} step {step} robot {r}");
+                    // Rotate through the feasible actions (waits included).
+                    let ok: Vec<usize> = (0..mask.len()).filter(|&a| mask[a]).collect();
+                    sim.act(r, ok[(step as usize + k) % ok.len()]).unwrap();
+                    check(&mut sim, &format!("{file:?} step {step} robot {r}"));
+                }
+                if step % 50 == 7 {
+                    copy.copy_from(&sim);
+                    check(&mut copy, &format!("{file:?} step {step} copy"));
+                    copy.resample_future(step);
+                    check(&mut copy, &format!("{file:?} step {step} resampled"));
+                    copy.advance();
+                    check(
+                        &mut copy,
+                        &format!("{file:?} step {step} resampled, advanced"),
+                    );
+                }
+                sim.advance();
+                step += 1;
+            }
+            assert!(step > 100, "{file:?}: only {step} epochs");
+        }
+    }
+
+    /// A copy into a simulator of another line is that simulator's clone,
+    /// with the line's own constants (which a copy within one line skips).
+    #[test]
+    fn a_copy_from_another_line_runs_as_a_clone() {
+        let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/examples/lines/");
+        let load =
+            |f: &str| Arc::new(crate::config::load_line(Path::new(&(dir.to_owned() + f))).unwrap());
+        let (a, b) = (
+            load("paper-case-study.yaml"),
+            load("ten-machines-six-robots.yaml"),
+        );
+        let wait_all = |sim: &mut Sim| {
+            while !sim.done() {
+                sim.advance();
+            }
+            sim.metrics()
+        };
+        for (from, into) in [(&a, &b), (&b, &a)] {
+            let src = Sim::new(from.clone(), 3);
+            let mut copy = Sim::new(into.clone(), 4);
+            copy.copy_from(&src);
+            copy.check_invariants().unwrap();
+            let mut clone = src.clone();
+            assert_eq!(wait_all(&mut copy), wait_all(&mut clone));
+        }
     }
 }
