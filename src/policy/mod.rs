@@ -129,8 +129,17 @@ impl<'a> Epoch<'a> {
     /// place of an infeasible action when lenient).
     pub fn assign(&mut self, robot: usize, action: usize) -> Result<usize> {
         if self.strict {
-            self.fresh = false;
-            self.sim.act(robot, action).map(|()| action)
+            // A flag the last view set, for a robot that awaits, is the
+            // check: the action is feasible. Anything else goes through the
+            // simulator's check, which names what is wrong.
+            if std::mem::take(&mut self.fresh)
+                && self.sim.awaits(robot)
+                && self.mask.get(action).copied().unwrap_or(false)
+            {
+                Ok(self.sim.act_masked(robot, action, true))
+            } else {
+                self.sim.act(robot, action).map(|()| action)
+            }
         } else if std::mem::take(&mut self.fresh) {
             // The mask of the last view holds for this state and for every
             // robot that awaits: no second check of the action.
@@ -219,6 +228,30 @@ mod tests {
                 assert_eq!(got, want, "robot {robot}, action {a}");
                 assert_eq!(viewed.epoch_actions(), checked.epoch_actions());
                 viewed.check_invariants().unwrap();
+            }
+        }
+    }
+
+    /// A strict assignment after a view is the simulator's strict act: the
+    /// same action applied, or the same error, for every robot and action.
+    #[test]
+    fn a_strict_assignment_after_a_view_is_the_checked_one() {
+        let sim = two_pending();
+        let n_a = sim.line().n_actions();
+        let mut mask = Vec::new();
+        for viewed_robot in 0..2 {
+            for robot in 0..3 {
+                for a in 0..n_a + 1 {
+                    let mut viewed = sim.clone();
+                    let mut epoch = Epoch::strict(&mut viewed, &mut mask);
+                    epoch.view(viewed_robot);
+                    let got = epoch.assign(robot, a).map_err(|e| e.to_string());
+                    let mut checked = sim.clone();
+                    let want = checked.act(robot, a).map(|()| a).map_err(|e| e.to_string());
+                    assert_eq!(got, want, "view {viewed_robot}, robot {robot}, action {a}");
+                    assert_eq!(viewed.epoch_actions(), checked.epoch_actions());
+                    viewed.check_invariants().unwrap();
+                }
             }
         }
     }
