@@ -1150,6 +1150,10 @@ impl Sim {
         }
     }
 
+    // Inlined into its two callers (the event loop and `apply`): a call
+    // saved and restored six registers on each of about 2.5 refreshes a
+    // decision.
+    #[inline(always)]
     fn refresh_dirty(&mut self) {
         // The fields read once, into locals: the loop reads each machine's
         // state through one pointer and keeps the flags and D_sc in registers.
