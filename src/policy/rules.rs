@@ -43,10 +43,11 @@ pub trait RuleInput {
     /// Whether `robot` is idle at this epoch and has not been assigned yet.
     fn awaits(&self, robot: usize) -> bool;
     /// Bit `j` set for every machine that may have a feasible task (a
-    /// superset: the rules read the mask for those and skip the others).
-    /// Every machine unless the input knows better.
+    /// superset: the rules read the mask for those and skip the others),
+    /// and no bit at or above the number of machines. Every machine unless
+    /// the input knows better.
     fn task_machines(&self) -> u64 {
-        u64::MAX
+        crate::sim::bits_below(self.line().n_machines())
     }
 }
 
@@ -170,10 +171,12 @@ fn any_allowed(mask: &[bool]) -> bool {
 }
 
 /// The machines a rule reads the mask rows of, as bits in ascending order:
-/// the input's [`RuleInput::task_machines`] among the line's machines.
+/// the input's [`RuleInput::task_machines`] (among the line's machines).
 #[inline]
 fn candidate_machines<S: RuleInput + ?Sized>(sim: &S) -> u64 {
-    sim.task_machines() & crate::sim::bits_below(sim.line().n_machines())
+    let bits = sim.task_machines();
+    debug_assert_eq!(bits & !crate::sim::bits_below(sim.line().n_machines()), 0);
+    bits
 }
 
 /// Best task on machine `j` under the backlog rule, if any is feasible.

@@ -449,7 +449,7 @@ impl Sim {
         self.events = 0;
         self.epochs = 0;
         self.pending.clear();
-        self.dirty = u64::MAX;
+        self.dirty = bits_below(line.n_machines());
         // The trace opens with every machine's status at t = 0, not with the
         // changes from the placeholder statuses above.
         let mut trace = self.trace.0.take();
@@ -592,7 +592,8 @@ impl Sim {
     }
     /// Bit `j` set for every machine with a feasible task for an idle robot
     /// (the machines whose rows of [`action_mask`](Sim::action_mask) may
-    /// have a flag set), as of the last event or action.
+    /// have a flag set), as of the last event or action. No bit at or
+    /// above the number of machines is set.
     pub(crate) fn task_machines(&self) -> u64 {
         debug_assert_eq!(self.dirty, 0);
         self.task_bits
@@ -1171,7 +1172,9 @@ impl Sim {
         } = self;
         let line = &**line;
         let t = *t;
-        let mut dirty = std::mem::take(dirty) & bits_below(ms.len());
+        // Only machines' bits are ever set.
+        debug_assert_eq!(*dirty & !bits_below(ms.len()), 0);
+        let mut dirty = std::mem::take(dirty);
         let bottleneck = line.bottleneck;
         let mut bits = *task_bits;
         while dirty != 0 {
