@@ -85,10 +85,20 @@ pub struct Epoch<'a> {
     sim: &'a mut Sim,
     mask: &'a mut Vec<bool>,
     strict: bool,
-    /// `mask` is the mask of a robot that awaits, written by `view` on the
-    /// current state (no assignment since): for every robot that awaits,
-    /// its flags say which actions are feasible.
-    fresh: bool,
+    /// Which flags of `mask` hold for the current state (no assignment
+    /// since they were written) and for every robot that awaits.
+    fresh: Fresh,
+}
+
+/// The flags of an [`Epoch`]'s mask that say which actions are feasible.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Fresh {
+    /// None (an assignment since, or a view of a robot that does not await).
+    Stale,
+    /// All of them: `view` of a robot that awaits.
+    All,
+    /// The actions `start .. end` (one machine's row): `view_row`.
+    Row(usize, usize),
 }
 
 impl<'a> Epoch<'a> {
@@ -100,7 +110,7 @@ impl<'a> Epoch<'a> {
             sim,
             mask,
             strict: true,
-            fresh: false,
+            fresh: Fresh::Stale,
         }
     }
     /// As [`strict`](Epoch::strict), but an infeasible assignment becomes a
@@ -118,8 +128,37 @@ impl<'a> Epoch<'a> {
     /// not pending or has been assigned).
     pub fn view(&mut self, robot: usize) -> (&Sim, &[bool]) {
         self.sim.action_mask(robot, self.mask);
-        self.fresh = self.sim.awaits(robot);
+        self.fresh = if self.sim.awaits(robot) {
+            Fresh::All
+        } else {
+            Fresh::Stale
+        };
         (self.sim, self.mask)
+    }
+    /// The simulator and the mask of a robot that awaits with only machine
+    /// `j`'s row written (the rest of it is left as it was: read row `j`
+    /// only): what [`view`](Epoch::view) writes there, for a rule that has
+    /// chosen the machine. `None` when no robot awaits.
+    pub(crate) fn view_row(&mut self, j: usize) -> Option<(&Sim, &[bool])> {
+        if self.sim.waiting_robots() == 0 {
+            self.fresh = Fresh::Stale;
+            return None;
+        }
+        let lp1 = self.sim.line().n_products() + 1;
+        let (start, end) = (j * lp1, (j + 1) * lp1);
+        self.sim.mask_row(j, &mut self.mask[start..end]);
+        self.fresh = Fresh::Row(start, end);
+        Some((self.sim, self.mask))
+    }
+    /// The flag of `action` in the mask when it holds for this state and
+    /// for `robot`; forgets the mask either way (an assignment follows).
+    fn fresh_flag(&mut self, robot: usize, action: usize) -> Option<bool> {
+        let known = match std::mem::replace(&mut self.fresh, Fresh::Stale) {
+            Fresh::Stale => false,
+            Fresh::All => true,
+            Fresh::Row(start, end) => (start..end).contains(&action),
+        };
+        (known && self.sim.awaits(robot)).then(|| self.mask.get(action).copied().unwrap_or(false))
     }
     /// Whether `robot` is pending and not yet assigned.
     pub fn awaits(&self, robot: usize) -> bool {
@@ -128,22 +167,18 @@ impl<'a> Epoch<'a> {
     /// Assign `action` to `robot`; returns the action applied (a wait in
     /// place of an infeasible action when lenient).
     pub fn assign(&mut self, robot: usize, action: usize) -> Result<usize> {
+        // A flag the last view set, for a robot that awaits, is the check
+        // (the mask is the same for every robot that awaits).
+        let flag = self.fresh_flag(robot, action);
         if self.strict {
-            // A flag the last view set, for a robot that awaits, is the
-            // check: the action is feasible. Anything else goes through the
+            // A feasible action is applied; anything else goes through the
             // simulator's check, which names what is wrong.
-            if std::mem::take(&mut self.fresh)
-                && self.sim.awaits(robot)
-                && self.mask.get(action).copied().unwrap_or(false)
-            {
+            if flag == Some(true) {
                 Ok(self.sim.act_masked(robot, action, true))
             } else {
                 self.sim.act(robot, action).map(|()| action)
             }
-        } else if std::mem::take(&mut self.fresh) {
-            // The mask of the last view holds for this state and for every
-            // robot that awaits: no second check of the action.
-            let feasible = self.mask.get(action).copied().unwrap_or(false);
+        } else if let Some(feasible) = flag {
             Ok(self.sim.act_masked(robot, action, feasible))
         } else {
             Ok(self.sim.act_or_wait(robot, action))
@@ -251,6 +286,44 @@ mod tests {
                     assert_eq!(got, want, "view {viewed_robot}, robot {robot}, action {a}");
                     assert_eq!(viewed.epoch_actions(), checked.epoch_actions());
                     viewed.check_invariants().unwrap();
+                }
+            }
+        }
+    }
+
+    /// A row view vouches only for its own row: with every other flag of
+    /// the scratch mask left set (stale), an assignment of any action, by
+    /// any robot, strict or lenient, is what the simulator's check gives.
+    #[test]
+    fn a_row_view_vouches_only_for_its_row() {
+        let sim = two_pending();
+        let n_a = sim.line().n_actions();
+        let n_m = sim.line().n_machines();
+        for j in 0..n_m {
+            for strict in [true, false] {
+                for robot in 0..3 {
+                    for a in 0..n_a + 1 {
+                        let mut viewed = sim.clone();
+                        let mut mask = vec![true; n_a];
+                        let mut epoch = if strict {
+                            Epoch::strict(&mut viewed, &mut mask)
+                        } else {
+                            Epoch::lenient(&mut viewed, &mut mask)
+                        };
+                        assert!(epoch.view_row(j).is_some(), "robots await");
+                        let got = epoch.assign(robot, a).map_err(|e| e.to_string());
+                        let mut checked = sim.clone();
+                        let want = if strict {
+                            checked.act(robot, a).map(|()| a)
+                        } else {
+                            Ok(checked.act_or_wait(robot, a))
+                        }
+                        .map_err(|e| e.to_string());
+                        let at = format!("row {j}, strict {strict}, robot {robot}, action {a}");
+                        assert_eq!(got, want, "{at}");
+                        assert_eq!(viewed.epoch_actions(), checked.epoch_actions(), "{at}");
+                        viewed.check_invariants().unwrap();
+                    }
                 }
             }
         }

@@ -296,6 +296,9 @@ impl Policy for Rule {
         if !self.kind.workcenter_initiated() {
             return decide_in_robot_order(self, epoch);
         }
+        if self.kind != RuleKind::ShortestTask {
+            return nearest_robot_epoch(self.kind, epoch);
+        }
         loop {
             // No machine with a task: the pick would find none (the
             // robots left wait, as they do when it finds none).
@@ -324,6 +327,63 @@ impl Policy for Rule {
             return a;
         }
         self.decide_vehicle(sim, robot, mask)
+    }
+}
+
+/// The epoch of a nearest-robot rule on the simulator: what
+/// [`workcenter_pick`] assigns, one assignment after another, without
+/// building the whole mask for each. Every machine with a task has a flag
+/// set in its row (`Sim::mask_row`), so the machine is the first by the
+/// rule's key among [`RuleInput::task_machines`] and only its row is read.
+fn nearest_robot_epoch(kind: RuleKind, epoch: &mut Epoch<'_>) -> Result<()> {
+    let bottleneck_first = kind == RuleKind::BottleneckNearestRobot;
+    loop {
+        let sim = epoch.sim();
+        let line = sim.line();
+        let mut tasks = sim.task_machines();
+        let mut best: Option<((f64, f64), usize)> = None;
+        while tasks != 0 {
+            let j = tasks.trailing_zeros() as usize;
+            tasks &= tasks - 1;
+            let first = if bottleneck_first {
+                (j != line.bottleneck) as u8 as f64
+            } else {
+                0.0
+            };
+            let key = (first, sim.ready_since(j));
+            // Strictly smaller keys win: ties to the lower machine.
+            if best.is_none_or(|(k, _)| key < k) {
+                best = Some((key, j));
+            }
+        }
+        // No machine with a task, or no robot left: the rest wait.
+        let Some((_, j)) = best else {
+            return Ok(());
+        };
+        let Some((sim, mask)) = epoch.view_row(j) else {
+            return Ok(());
+        };
+        let lp1 = sim.line().n_products() + 1;
+        debug_assert!(any_allowed(&mask[j * lp1..(j + 1) * lp1]));
+        let Some(a) = best_on_machine(sim, j, mask) else {
+            return Ok(());
+        };
+        // The nearest robot that awaits, ties to the lower index.
+        let at = sim.plant_state().robot_machine;
+        let mut waiting = sim.waiting_robots();
+        let mut nearest: Option<(u64, usize)> = None;
+        while waiting != 0 {
+            let r = waiting.trailing_zeros() as usize;
+            waiting &= waiting - 1;
+            let d = (at[r] as i64 - j as i64).unsigned_abs();
+            if nearest.is_none_or(|(dn, _)| d < dn) {
+                nearest = Some((d, r));
+            }
+        }
+        let Some((_, r)) = nearest else {
+            return Ok(());
+        };
+        epoch.assign(r, a)?;
     }
 }
 

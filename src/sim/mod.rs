@@ -584,6 +584,10 @@ impl Sim {
     pub fn awaits(&self, robot: usize) -> bool {
         robot < 64 && self.waiting >> robot & 1 == 1
     }
+    /// Bit `r` set for every robot that [`awaits`](Sim::awaits).
+    pub(crate) fn waiting_robots(&self) -> u64 {
+        self.waiting
+    }
     /// The actions applied in this epoch so far, per robot (wait for a robot
     /// that has not acted or is not pending): the epoch's joint assignment
     /// once every pending robot has acted.
@@ -831,24 +835,48 @@ impl Sim {
         // through it, an unclaimed part upstream) and unload only when it
         // holds a finished part.
         debug_assert_eq!(self.dirty, 0);
-        let n_l = line.n_products();
-        let lp1 = n_l + 1;
+        let lp1 = line.n_products() + 1;
         let mut bits = self.task_bits;
         while bits != 0 {
             let j = bits.trailing_zeros() as usize;
             bits &= bits - 1;
-            let row = &mut out[j * lp1..(j + 1) * lp1];
-            let (loads, unload) = row.split_at_mut(n_l);
-            let routes = &self.routes[j * n_l..(j + 1) * n_l];
-            if j == 0 {
-                loads.copy_from_slice(routes);
-            } else {
-                let parts = &self.buf_parts[(j - 1) * n_l..j * n_l];
-                for ((slot, &routed), &x) in loads.iter_mut().zip(routes).zip(parts) {
-                    *slot = routed && x > 0;
-                }
+            self.write_task_row(j, &mut out[j * lp1..(j + 1) * lp1]);
+        }
+    }
+
+    /// Write machine `j`'s row of the mask of a robot that awaits into
+    /// `row` (length `L + 1`), for a machine with a task
+    /// ([`task_machines`](Sim::task_machines)): each type it can load
+    /// (routed through it, an unclaimed part upstream), and the unload when
+    /// it holds a finished part. The row has a flag set: a machine with a
+    /// task holds a finished part it can unload, or is the first machine
+    /// (every route starts there), or has an unclaimed part upstream (a
+    /// buffer holds only parts routed through the machine after it; the
+    /// line's validation checks both).
+    fn write_task_row(&self, j: usize, row: &mut [bool]) {
+        let n_l = self.line.n_products();
+        let (loads, unload) = row.split_at_mut(n_l);
+        let routes = &self.routes[j * n_l..(j + 1) * n_l];
+        if j == 0 {
+            loads.copy_from_slice(routes);
+        } else {
+            let parts = &self.buf_parts[(j - 1) * n_l..j * n_l];
+            for ((slot, &routed), &x) in loads.iter_mut().zip(routes).zip(parts) {
+                *slot = routed && x > 0;
             }
-            unload[0] = self.ms[j].finished == 1;
+        }
+        unload[0] = self.ms[j].finished == 1;
+    }
+
+    /// Write machine `j`'s row of the mask of a robot that awaits into
+    /// `row` (length `L + 1`): what [`action_mask`](Sim::action_mask)
+    /// writes there (no flag for a machine without a task).
+    pub(crate) fn mask_row(&self, j: usize, row: &mut [bool]) {
+        debug_assert_eq!(self.dirty, 0);
+        if self.task_bits >> j & 1 == 1 {
+            self.write_task_row(j, row);
+        } else {
+            row.fill(false);
         }
     }
 
