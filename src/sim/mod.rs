@@ -1137,26 +1137,12 @@ impl Sim {
     /// ends (by machine), failures and repairs (by machine), robot arrivals
     /// (by robot), orders; the end of the shift last.
     fn next_event(&self) -> (f64, Event) {
-        // The earliest time: `LANES` independent minima over whole lanes
-        // (the padding is `INF`), so that the scan is not one chain of
-        // dependent compares and compiles to vector minima; times are never
-        // NaN. Then its first slot: ties go in the order above.
-        let mut lanes = [INF; LANES];
-        for c in self.times.chunks_exact(LANES) {
-            for k in 0..LANES {
-                lanes[k] = if c[k] < lanes[k] { c[k] } else { lanes[k] };
-            }
-        }
-        let best = lanes.iter().fold(INF, |a, &b| if b < a { b } else { a });
+        let (best, k) = earliest(&self.times);
         // An event at the horizon still happens before the shift ends.
         if best > self.line.horizon_s {
             return (self.line.horizon_s, Event::Horizon);
         }
-        let k = self
-            .times
-            .iter()
-            .position(|&t| t == best)
-            .expect("the minimum is in the array");
+        debug_assert!(k < self.times.len(), "the minimum is in the array");
         let e = if k < self.toggles {
             Event::OpEnd(k)
         } else if k < self.travels {
@@ -1569,10 +1555,88 @@ impl Sim {
     }
 }
 
+/// The earliest of `times` (whole [`LANES`], never NaN) and its first slot
+/// (ties go to the lower slot; `times.len()` when none equals it, which
+/// only `INF` everywhere can give). `LANES` independent minima over whole
+/// lanes, so that the scan is not one chain of dependent compares and
+/// compiles to vector minima, then the first lane that holds it.
+#[inline(always)]
+fn earliest_in(times: &[f64]) -> (f64, usize) {
+    let mut lanes = [INF; LANES];
+    for c in times.chunks_exact(LANES) {
+        for k in 0..LANES {
+            lanes[k] = if c[k] < lanes[k] { c[k] } else { lanes[k] };
+        }
+    }
+    let best = lanes.iter().fold(INF, |a, &b| if b < a { b } else { a });
+    for (i, c) in times.chunks_exact(LANES).enumerate() {
+        let hits = (0..LANES).fold(0u32, |m, k| m | ((c[k] == best) as u32) << k);
+        if hits != 0 {
+            return (best, i * LANES + hits.trailing_zeros() as usize);
+        }
+    }
+    (best, times.len())
+}
+
+/// [`earliest_in`] compiled for AVX2: the same comparisons in the same
+/// order (so the same result, bit for bit), on 256-bit vectors where the
+/// baseline target has 128.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn earliest_avx2(times: &[f64]) -> (f64, usize) {
+    earliest_in(times)
+}
+
+/// [`earliest_in`] on the widest vectors this CPU has (checked once, then
+/// a load of the cached answer).
+#[inline(always)]
+fn earliest(times: &[f64]) -> (f64, usize) {
+    #[cfg(target_arch = "x86_64")]
+    if std::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2, the only feature `earliest_avx2` needs.
+        return unsafe { earliest_avx2(times) };
+    }
+    earliest_in(times)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
     use std::path::Path;
+
+    /// The earliest event's scan gives what a plain scan gives (the least
+    /// time, bit for bit, at its first slot) with the vector code of every
+    /// width this CPU runs, on arrays with ties, zeros, `INF` padding and
+    /// the minimum anywhere.
+    #[test]
+    fn the_earliest_slot_is_the_first_least_time() {
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        for len in (0..=40).step_by(LANES) {
+            for trial in 0..200 {
+                let mut times: Vec<f64> = (0..len)
+                    .map(|_| match rng.random_range(0..6) {
+                        0 => INF,
+                        1 => 0.0,
+                        2 => 7.5,
+                        _ => rng.random_range(0.0..100.0),
+                    })
+                    .collect();
+                if len > 0 && trial % 3 == 0 {
+                    let k = rng.random_range(0..len);
+                    times[k] = -1.0 + trial as f64 * 1e-3;
+                }
+                let best = times.iter().copied().fold(INF, f64::min);
+                let want = (best, times.iter().position(|&t| t == best).unwrap_or(len));
+                let at = format!("{times:?}");
+                let got = earliest_in(&times);
+                assert_eq!((got.0.to_bits(), got.1), (want.0.to_bits(), want.1), "{at}");
+                let got = earliest(&times);
+                assert_eq!((got.0.to_bits(), got.1), (want.0.to_bits(), want.1), "{at}");
+            }
+        }
+    }
 
     /// The mask from the task flags is the full check's
     /// (`env::action_mask` on the plant state), for every pending robot
