@@ -245,47 +245,58 @@ mod tests {
         sim
     }
 
-    /// An assignment after a view takes the view's mask as the check; the
-    /// result is the same as the simulator's own check, for every action.
-    #[test]
-    fn a_lenient_assignment_after_a_view_is_the_checked_one() {
-        let sim = two_pending();
-        let n_a = sim.line().n_actions();
-        let mut mask = Vec::new();
-        for robot in 0..2 {
-            for a in 0..n_a + 1 {
-                let mut viewed = sim.clone();
-                let mut epoch = Epoch::lenient(&mut viewed, &mut mask);
-                epoch.view(robot);
-                let got = epoch.assign(robot, a).unwrap();
-                let mut checked = sim.clone();
-                let want = checked.act_or_wait(robot, a);
-                assert_eq!(got, want, "robot {robot}, action {a}");
-                assert_eq!(viewed.epoch_actions(), checked.epoch_actions());
-                viewed.check_invariants().unwrap();
-            }
+    /// Assign `action` to `robot` in an epoch of a copy of `sim` (strict
+    /// or lenient) after `look` has viewed it, with `mask` as the scratch
+    /// mask, and check the result against the simulator's own check on
+    /// another copy: the same action applied (or the same error) and the
+    /// same epoch.
+    fn assert_checked(
+        sim: &Sim,
+        strict: bool,
+        mask: &mut Vec<bool>,
+        look: impl FnOnce(&mut Epoch<'_>),
+        (robot, action): (usize, usize),
+        at: &str,
+    ) {
+        let mut viewed = sim.clone();
+        let mut epoch = if strict {
+            Epoch::strict(&mut viewed, mask)
+        } else {
+            Epoch::lenient(&mut viewed, mask)
+        };
+        look(&mut epoch);
+        let got = epoch.assign(robot, action).map_err(|e| e.to_string());
+        let mut checked = sim.clone();
+        let want = if strict {
+            checked.act(robot, action).map(|()| action)
+        } else {
+            Ok(checked.act_or_wait(robot, action))
         }
+        .map_err(|e| e.to_string());
+        assert_eq!(got, want, "{at}, robot {robot}, action {action}");
+        assert_eq!(viewed.epoch_actions(), checked.epoch_actions(), "{at}");
+        viewed.check_invariants().unwrap();
     }
 
-    /// A strict assignment after a view is the simulator's strict act: the
-    /// same action applied, or the same error, for every robot and action.
+    /// An assignment after a view takes the view's mask as the check; the
+    /// result is the same as the simulator's own check, for every viewed
+    /// robot, robot and action, strict (the same action applied, or the
+    /// same error) or lenient.
     #[test]
-    fn a_strict_assignment_after_a_view_is_the_checked_one() {
+    fn an_assignment_after_a_view_is_the_checked_one() {
         let sim = two_pending();
         let n_a = sim.line().n_actions();
         let mut mask = Vec::new();
-        for viewed_robot in 0..2 {
-            for robot in 0..3 {
-                for a in 0..n_a + 1 {
-                    let mut viewed = sim.clone();
-                    let mut epoch = Epoch::strict(&mut viewed, &mut mask);
-                    epoch.view(viewed_robot);
-                    let got = epoch.assign(robot, a).map_err(|e| e.to_string());
-                    let mut checked = sim.clone();
-                    let want = checked.act(robot, a).map(|()| a).map_err(|e| e.to_string());
-                    assert_eq!(got, want, "view {viewed_robot}, robot {robot}, action {a}");
-                    assert_eq!(viewed.epoch_actions(), checked.epoch_actions());
-                    viewed.check_invariants().unwrap();
+        for strict in [true, false] {
+            for viewed in 0..2 {
+                for robot in 0..3 {
+                    for a in 0..n_a + 1 {
+                        let look = |e: &mut Epoch<'_>| {
+                            e.view(viewed);
+                        };
+                        let at = format!("strict {strict}, view {viewed}");
+                        assert_checked(&sim, strict, &mut mask, look, (robot, a), &at);
+                    }
                 }
             }
         }
@@ -298,31 +309,16 @@ mod tests {
     fn a_row_view_vouches_only_for_its_row() {
         let sim = two_pending();
         let n_a = sim.line().n_actions();
-        let n_m = sim.line().n_machines();
-        for j in 0..n_m {
-            for strict in [true, false] {
+        for strict in [true, false] {
+            for j in 0..sim.line().n_machines() {
                 for robot in 0..3 {
                     for a in 0..n_a + 1 {
-                        let mut viewed = sim.clone();
                         let mut mask = vec![true; n_a];
-                        let mut epoch = if strict {
-                            Epoch::strict(&mut viewed, &mut mask)
-                        } else {
-                            Epoch::lenient(&mut viewed, &mut mask)
+                        let look = |e: &mut Epoch<'_>| {
+                            assert!(e.view_row(j).is_some(), "robots await");
                         };
-                        assert!(epoch.view_row(j).is_some(), "robots await");
-                        let got = epoch.assign(robot, a).map_err(|e| e.to_string());
-                        let mut checked = sim.clone();
-                        let want = if strict {
-                            checked.act(robot, a).map(|()| a)
-                        } else {
-                            Ok(checked.act_or_wait(robot, a))
-                        }
-                        .map_err(|e| e.to_string());
-                        let at = format!("row {j}, strict {strict}, robot {robot}, action {a}");
-                        assert_eq!(got, want, "{at}");
-                        assert_eq!(viewed.epoch_actions(), checked.epoch_actions(), "{at}");
-                        viewed.check_invariants().unwrap();
+                        let at = format!("strict {strict}, row {j}");
+                        assert_checked(&sim, strict, &mut mask, look, (robot, a), &at);
                     }
                 }
             }
