@@ -80,6 +80,42 @@ fn policy_bytes(out: &Path) -> Vec<u8> {
     std::fs::read(out.join("policy.safetensors")).unwrap()
 }
 
+/// The header of `out`'s checkpoint, and its metadata entry.
+fn checkpoint_header(out: &Path) -> (serde_json::Value, serde_json::Value) {
+    let ckpt = std::fs::read(out.join("checkpoint.safetensors")).unwrap();
+    let n = u64::from_le_bytes(ckpt[..8].try_into().unwrap()) as usize;
+    let header: serde_json::Value = serde_json::from_slice(&ckpt[8..8 + n]).unwrap();
+    let meta = serde_json::from_str(
+        header["__metadata__"]["fmsched.checkpoint"]
+            .as_str()
+            .unwrap(),
+    )
+    .unwrap();
+    (header, meta)
+}
+
+/// The segment files the checkpoint in `out` names, sorted.
+fn named_segments(out: &Path) -> Vec<String> {
+    let (_, meta) = checkpoint_header(out);
+    let mut named: Vec<String> = ["replay", "demos"]
+        .iter()
+        .flat_map(|ring| meta[format!("{ring}_segments")].as_array().unwrap().clone())
+        .map(|s| s["file"].as_str().unwrap().to_string())
+        .collect();
+    named.sort();
+    named
+}
+
+/// The files in `out/replay`, as paths relative to `out`, sorted.
+fn replay_files(out: &Path) -> Vec<String> {
+    let mut files: Vec<String> = std::fs::read_dir(out.join("replay"))
+        .unwrap()
+        .map(|e| format!("replay/{}", e.unwrap().file_name().to_string_lossy()))
+        .collect();
+    files.sort();
+    files
+}
+
 #[test]
 fn a_short_run_beats_random_on_paired_seeds() {
     let line = tiny(1, 2, "");
@@ -233,9 +269,7 @@ fn a_resume_after_the_rings_wrapped_ends_where_an_uninterrupted_run_does() {
     run(&line, &o, &split);
     assert_eq!(policy_bytes(&straight), policy_bytes(&split));
     for out in [&straight, &split] {
-        let ckpt = std::fs::read(out.join("checkpoint.safetensors")).unwrap();
-        let n = u64::from_le_bytes(ckpt[..8].try_into().unwrap()) as usize;
-        let header: serde_json::Value = serde_json::from_slice(&ckpt[8..8 + n]).unwrap();
+        let (header, meta) = checkpoint_header(out);
         assert!(
             !header
                 .as_object()
@@ -244,16 +278,9 @@ fn a_resume_after_the_rings_wrapped_ends_where_an_uninterrupted_run_does() {
                 .any(|k| k.ends_with(".data")),
             "the rings are not inside the checkpoint"
         );
-        let meta: serde_json::Value = serde_json::from_str(
-            header["__metadata__"]["fmsched.checkpoint"]
-                .as_str()
-                .unwrap(),
-        )
-        .unwrap();
         let num = |k: &str| meta[k].as_str().unwrap().parse::<u64>().unwrap();
         assert_eq!(num("replay_len"), 320);
         assert!(num("replay_pushed") > 320, "the ring has wrapped");
-        let mut named = Vec::new();
         for ring in ["replay", "demos"] {
             let list = meta[format!("{ring}_segments")].as_array().unwrap();
             let count =
@@ -265,15 +292,91 @@ fn a_resume_after_the_rings_wrapped_ends_where_an_uninterrupted_run_does() {
                 held >= len && held - len < list.first().map_or(1, count),
                 "{ring}"
             );
-            named.extend(list.iter().map(|s| s["file"].as_str().unwrap().to_string()));
         }
-        named.sort();
-        let mut files: Vec<String> = std::fs::read_dir(out.join("replay"))
-            .unwrap()
-            .map(|e| format!("replay/{}", e.unwrap().file_name().to_string_lossy()))
-            .collect();
-        files.sort();
-        assert_eq!(files, named);
+        assert_eq!(replay_files(out), named_segments(out));
+    }
+}
+
+/// A copy of the run folder `from` (its files and its `replay` folder).
+fn copy_run(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to.join("replay")).unwrap();
+    for sub in [from.to_path_buf(), from.join("replay")] {
+        for e in std::fs::read_dir(&sub).unwrap() {
+            let e = e.unwrap();
+            if e.file_type().unwrap().is_file() {
+                let rel = e.path().strip_prefix(from).unwrap().to_path_buf();
+                std::fs::copy(e.path(), to.join(rel)).unwrap();
+            }
+        }
+    }
+}
+
+/// The tag in the names of the segment files of the checkpoint in `out`.
+fn segment_tag(out: &Path) -> String {
+    checkpoint_header(out).1["segment_tag"]
+        .as_str()
+        .unwrap()
+        .to_string()
+}
+
+/// A run started over another one in its folder (`--overwrite`, or any
+/// run of the library, the C ABI or Python there) and killed after its
+/// segment files were in place but before its checkpoint was does not
+/// spoil the old run: no file it writes is one the old checkpoint names,
+/// the old run resumes to the bytes of an uninterrupted one, and its next
+/// save removes the other run's files. That holds for a run of another
+/// seed and for the same run again, whose records fall into other
+/// segments under the same first numbers (it saves at other episodes);
+/// a run from other starting weights (`--init`) is named apart too.
+#[test]
+fn a_run_killed_over_another_before_its_checkpoint_leaves_the_old_one_resumable() {
+    let line = tiny(2, 2, "");
+    let a = |episodes, seed| {
+        let mut o = opts(Algo::ModifiedMaddpg, episodes, seed);
+        o.hyper.checkpoint_every = 2;
+        o
+    };
+    let (straight, out) = (dir("over-straight"), dir("over-out"));
+    run(&line, &a(4, 5), &straight);
+    run(&line, &a(2, 5), &out);
+    let before = replay_files(&out);
+    assert_eq!(before, named_segments(&out));
+    // The same seed in another folder: the same tag (nothing else goes in).
+    assert_eq!(segment_tag(&out), segment_tag(&straight));
+    // Runs B, each as a kill between its segments' renames and its
+    // checkpoint's would leave it in `out`: B runs in a copy of `out` (so
+    // it starts over A's checkpoint, as `--overwrite` does), then its
+    // segment files go into `out`, beside A's checkpoint still in place.
+    for (name, b_opts) in [("other-seed", a(1, 6)), ("same-run", a(1, 5))] {
+        let b = dir(&format!("over-b-{name}"));
+        copy_run(&out, &b);
+        run(&line, &b_opts, &b);
+        assert_ne!(segment_tag(&b), segment_tag(&out), "{name}");
+        let written = replay_files(&b);
+        assert_eq!(written, named_segments(&b), "{name}");
+        assert!(written.len() >= 2, "{name}: {written:?}");
+        for f in &written {
+            assert!(!before.contains(f), "{name}: run B writes run A's {f}");
+            std::fs::copy(b.join(f), out.join(f)).unwrap();
+        }
+    }
+    let mut o = a(4, 5);
+    o.resume = true;
+    run(&line, &o, &out);
+    assert_eq!(policy_bytes(&straight), policy_bytes(&out));
+    assert_eq!(
+        replay_files(&out),
+        named_segments(&out),
+        "the resumed run's save removes runs B's files"
+    );
+    // From other starting weights, in a folder of its own: another tag.
+    let init = dir("over-init");
+    let mut i = a(1, 5);
+    i.init = Some(straight.clone());
+    run(&line, &i, &init);
+    assert_ne!(segment_tag(&init), segment_tag(&straight));
+    for f in replay_files(&init) {
+        assert!(!before.contains(&f), "a run from other weights writes {f}");
     }
 }
 

@@ -232,8 +232,20 @@ pub fn train(
     let mut transferred = Vec::new();
     if opts.resume {
         t.restore(&ckpt)?;
-    } else if let Some(init) = &opts.init {
-        transferred = transfer::transfer(t.learner.as_mut(), init)?;
+    } else {
+        if let Some(init) = &opts.init {
+            transferred = transfer::transfer(t.learner.as_mut(), init)?;
+        }
+        // A fresh run's segment files are named after it and its starting
+        // weights (`--init` changes them), never as those of the checkpoint
+        // already in the folder (`--overwrite`): that checkpoint, and the
+        // files it names, stay intact until this run's first checkpoint
+        // replaces it, so a run stopped before then leaves the old one
+        // resumable.
+        let old_tag = checkpoint::Loaded::read_head(&ckpt, trainer::CHECKPOINT_KEY)
+            .ok()
+            .and_then(|c| Some(c.meta.get("segment_tag")?.as_str()?.to_string()));
+        t.tag_fresh_run(old_tag.as_deref())?;
     }
     let summary = |t: &trainer::Trainer, transferred: Vec<String>| TrainSummary {
         episodes_done: t.episode,

@@ -1,11 +1,18 @@
 //! The replay rings on disk. A checkpoint does not hold the rings (7.9 KB a
 //! decision epoch on the six-robot line: 790 MB once both are full) but
-//! names the files that do: `replay/{ring}-{first}.safetensors` in the run's
-//! directory, each one run of consecutive records of one ring (`replay` or
-//! `demos`), written once. A save writes only the records stored since the
-//! save before (one episode's, a few MB) as new files, and once the new
-//! checkpoint is in place removes the files it no longer names (their
-//! records have been overwritten in the ring).
+//! names the files that do: `replay/{ring}-{tag}-{first}.safetensors` in
+//! the run's directory, each one run of consecutive records of one ring
+//! (`replay` or `demos`), written once. `tag` is the run's ([`run_tag`],
+//! kept by its checkpoint): a fresh run in a folder that holds another
+//! run's checkpoint (`--overwrite`) takes a tag other than that
+//! checkpoint's, so it never writes over a file the old checkpoint names,
+//! and a run stopped before its own first checkpoint leaves the old one
+//! resumable. A run resumed from a checkpoint written before runs had tags
+//! keeps the names of then, `replay/{ring}-{first}.safetensors`. A save
+//! writes only the records stored since the save before (one episode's, a
+//! few MB) as new files, and once the new checkpoint is in place removes
+//! the files it no longer names (their records have been overwritten in
+//! the ring).
 //!
 //! Records are numbered over the run (`Replay::pushed`): record `g` sits at
 //! ring position `g % cap` while it is in the ring, and the ring holds
@@ -100,15 +107,18 @@ pub(crate) struct RingFiles {
 
 impl RingFiles {
     /// The ring `name`'s records that no segment holds yet written into new
-    /// segment files under `dir` (temporary files, see [`Pending`]: they are
-    /// to be finished before the checkpoint that names them). Returns the
-    /// segments the ring's records are in from then on (those of `self`
-    /// whose records are still in the ring, then the new ones) and the
-    /// files to finish. One segment per run of ring positions (two when the
-    /// new records wrap around the ring's end).
+    /// segment files under `dir`, named with the run's `tag` ([`file_name`];
+    /// temporary files, see [`Pending`]: they are to be finished before the
+    /// checkpoint that names them). Returns the segments the ring's records
+    /// are in from then on (those of `self` whose records are still in the
+    /// ring, then the new ones) and the files to finish. One segment per run
+    /// of ring positions (two when the new records wrap around the ring's
+    /// end). A new segment starts where the last one ends, so no name the
+    /// run's checkpoint lists is written again.
     pub(crate) fn write_new(
         &self,
         name: &str,
+        tag: Option<&str>,
         ring: &Replay,
         dir: &Path,
     ) -> Result<(RingFiles, Vec<Pending>)> {
@@ -133,7 +143,7 @@ impl RingFiles {
             let pos = (from % ring.cap as u64) as usize;
             let count = ((ring.pushed - from) as usize).min(ring.cap - pos);
             let values = &ring.data[pos * st..(pos + count) * st];
-            let file = format!("{DIR}/{name}-{from:012}.safetensors");
+            let file = file_name(name, tag, from);
             let mut ts = TensorSet::default();
             ts.put("records".into(), vec![count, st], values);
             let meta = json!({
@@ -277,13 +287,68 @@ fn read_segment(
     Ok(values)
 }
 
-/// Whether `file` (a name in [`DIR`]) is a segment file's name.
+/// The path, relative to the run's directory, of the segment of the ring
+/// `ring` whose first record is `first`, in the run tagged `tag`
+/// ([`run_tag`]): `replay/{ring}-{tag}-{first}.safetensors`, or
+/// `replay/{ring}-{first}.safetensors` for a run whose checkpoint was
+/// written before runs had tags (`None`), which keeps naming its segments
+/// so.
+pub(crate) fn file_name(ring: &str, tag: Option<&str>, first: u64) -> String {
+    match tag {
+        Some(tag) => format!("{DIR}/{ring}-{tag}-{first:012}.safetensors"),
+        None => format!("{DIR}/{ring}-{first:012}.safetensors"),
+    }
+}
+
+/// Hex digits of a run's tag.
+const TAG_DIGITS: usize = 16;
+
+/// The tag of a fresh run's segment names: a 64-bit hash, as
+/// [`TAG_DIGITS`] hex digits, of `identity` (what the run is: the fmsched
+/// version, algorithm, layout, line, seed, hyper-parameters and
+/// demonstrator) and of its starting weights `params` (which `--init`
+/// changes), so that a run's checkpoint stays the same bytes for the same
+/// seed. Two runs of different tags never write the same file name. Two
+/// runs of one tag may still cut their records into other segments (the
+/// hyper-parameter `checkpoint_every` and `--episodes` are not part of the
+/// identity), so a fresh run never takes the tag of the checkpoint already
+/// in its folder (`Trainer::tag_fresh_run`).
+pub(crate) fn run_tag<'a>(identity: &str, params: impl IntoIterator<Item = &'a [f32]>) -> String {
+    // FNV-1a over the identity's bytes and the weights' hashes, then
+    // SplitMix64's finaliser so that every digit depends on every byte.
+    const PRIME: u64 = 0x0000_0100_0000_01b3;
+    let mut h = 0xcbf2_9ce4_8422_2325u64;
+    let words = params.into_iter().map(|p| hash(p).to_le_bytes());
+    for b in identity
+        .bytes()
+        .chain([0xff])
+        .chain(words.flat_map(|w| w.into_iter()))
+    {
+        h = (h ^ b as u64).wrapping_mul(PRIME);
+    }
+    h = (h ^ (h >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    h = (h ^ (h >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+    h ^= h >> 31;
+    format!("{h:0w$x}", w = TAG_DIGITS)
+}
+
+/// Whether `s` is a run's tag as [`run_tag`] writes it.
+pub(crate) fn is_tag(s: &str) -> bool {
+    s.len() == TAG_DIGITS && s.bytes().all(|b| matches!(b, b'0'..=b'9' | b'a'..=b'f'))
+}
+
+/// Whether `file` (a name in [`DIR`]) is a segment file's name, with a
+/// run's tag or without ([`file_name`]).
 fn is_segment_name(file: &str) -> bool {
+    let number = |n: &str| !n.is_empty() && n.bytes().all(|b| b.is_ascii_digit());
     RINGS.iter().any(|ring| {
         file.strip_prefix(ring)
             .and_then(|r| r.strip_prefix('-'))
             .and_then(|r| r.strip_suffix(".safetensors"))
-            .is_some_and(|n| !n.is_empty() && n.bytes().all(|b| b.is_ascii_digit()))
+            .is_some_and(|r| match r.split_once('-') {
+                Some((tag, n)) => is_tag(tag) && number(n),
+                None => number(r),
+            })
     })
 }
 
@@ -322,6 +387,9 @@ mod tests {
     use super::*;
     use crate::learn::replay::Layout;
     use std::collections::HashMap;
+
+    /// A run's tag.
+    const TAG: &str = "0123456789abcdef";
 
     const LAY: Layout = Layout {
         s: 3,
@@ -379,7 +447,7 @@ mod tests {
         for episode in [4, 3, 0, 7, 12, 25, 1, 9] {
             let before = ring.pushed;
             push(&mut ring, episode);
-            let (next, pending) = files.write_new("replay", &ring, &dir).unwrap();
+            let (next, pending) = files.write_new("replay", Some(TAG), &ring, &dir).unwrap();
             let new: u64 = next
                 .segments
                 .iter()
@@ -432,7 +500,7 @@ mod tests {
         let mut files = RingFiles::default();
         for episode in [3, 3, 3] {
             push(&mut ring, episode);
-            let (next, pending) = files.write_new("replay", &ring, &dir).unwrap();
+            let (next, pending) = files.write_new("replay", Some(TAG), &ring, &dir).unwrap();
             pending.into_iter().for_each(|p| p.finish().unwrap());
             files = next;
         }
@@ -452,7 +520,7 @@ mod tests {
             "{e}"
         );
         assert!(
-            e.contains("replay-000000000000.safetensors") && e.contains("ring"),
+            e.contains("replay-0123456789abcdef-000000000000.safetensors") && e.contains("ring"),
             "{e}"
         );
         // A gap in the list.
@@ -460,7 +528,8 @@ mod tests {
         gap.segments.remove(1);
         let e = load(&gap.to_json(), "replay");
         assert!(
-            e.contains("replay-000000000006.safetensors") && e.contains("ends at 3"),
+            e.contains("replay-0123456789abcdef-000000000006.safetensors")
+                && e.contains("ends at 3"),
             "{e}"
         );
         // One value changed.
@@ -491,38 +560,82 @@ mod tests {
         std::fs::remove_dir_all(&dir).unwrap();
     }
 
-    /// Only segment names are removed: other files in the folder stay, and
-    /// a temporary segment file of a dead process goes.
+    /// Only segment names, with a run's tag or without, are removed: other
+    /// files in the folder stay, and temporary segment files of a dead
+    /// process go.
     #[test]
     fn only_unlisted_segment_files_and_dead_temporaries_are_removed() {
         let dir = scratch("names");
         std::fs::create_dir_all(dir.join(DIR)).unwrap();
-        for f in [
+        let gone = [
             "replay-000000000000.safetensors",
+            "replay-0123456789abcdef-000000000000.safetensors",
+            "demos-fedcba9876543210-000000000010.safetensors",
+        ];
+        let kept = [
             "demos-000000000010.safetensors",
+            "replay-0123456789abcdef-000000000007.safetensors",
             "replay-.safetensors",
             "replay-12x.safetensors",
+            "replay-0123456789ABCDEF-000000000000.safetensors",
+            "replay-0123456789abcde-000000000000.safetensors",
+            "replay-0123456789abcdef-.safetensors",
             "notes.txt",
+        ];
+        let temps = [
             ".replay-000000000020.safetensors.tmp.2147483647.0",
-        ] {
+            ".demos-0123456789abcdef-000000000020.safetensors.tmp.2147483647.0",
+        ];
+        for f in gone.iter().chain(&kept).chain(&temps) {
             std::fs::write(dir.join(DIR).join(f), b"x").unwrap();
         }
         assert_eq!(
-            remove_unlisted(&dir, ["replay/demos-000000000010.safetensors"]),
-            1
+            remove_unlisted(
+                &dir,
+                [
+                    "replay/demos-000000000010.safetensors",
+                    "replay/replay-0123456789abcdef-000000000007.safetensors"
+                ]
+            ),
+            gone.len()
         );
         if Path::new("/proc/self").exists() {
-            assert_eq!(remove_stale_temps(&dir), 1);
+            assert_eq!(remove_stale_temps(&dir), temps.len());
         }
-        let names = on_disk(&dir);
-        assert!(
-            !names
-                .iter()
-                .any(|n| n.contains("tmp") || n.ends_with("replay-000000000000.safetensors")),
-            "{names:?}"
-        );
-        assert_eq!(names.len(), 4, "{names:?}");
+        let mut want: Vec<String> = kept.iter().map(|f| format!("{DIR}/{f}")).collect();
+        want.sort();
+        assert_eq!(on_disk(&dir), want);
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    /// A tag is 16 hex digits, the same for the same run and another for
+    /// another identity or other starting weights; segment names carry it.
+    #[test]
+    fn a_run_tag_tells_runs_apart_and_names_their_segments() {
+        let w: Vec<f32> = (0..50).map(|i| i as f32 * 0.1).collect();
+        let mut w2 = w.clone();
+        w2[49] = -1.0;
+        let a = run_tag("seed 1", [w.as_slice()]);
+        assert!(is_tag(&a), "{a}");
+        assert_eq!(a, run_tag("seed 1", [w.as_slice()]));
+        assert_ne!(a, run_tag("seed 2", [w.as_slice()]));
+        assert_ne!(a, run_tag("seed 1", [w2.as_slice()]));
+        assert_ne!(a, run_tag("seed 1", [&w[..25], &w[25..]]));
+        assert!(!is_tag("0123456789ABCDEF") && !is_tag("0123456789abcde"));
+        assert_eq!(
+            file_name("demos", Some(&a), 42),
+            format!("replay/demos-{a}-000000000042.safetensors")
+        );
+        assert_eq!(
+            file_name("demos", None, 42),
+            "replay/demos-000000000042.safetensors"
+        );
+        for f in [
+            file_name("demos", Some(&a), 42),
+            file_name("replay", None, 0),
+        ] {
+            assert!(is_segment_name(f.strip_prefix("replay/").unwrap()), "{f}");
+        }
     }
 
     #[test]

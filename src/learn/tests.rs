@@ -687,3 +687,108 @@ fn a_checkpoint_with_the_rings_inside_resumes_and_saves_them_as_segments() {
     assert!(a.iter().zip(&b).all(|(x, y)| x.data == y.data) && a.len() == b.len());
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// Whether `name` (in the `replay` folder) has the form of segment names
+/// before runs had tags: `{ring}-{first:012}.safetensors`.
+fn untagged(name: &str) -> bool {
+    let first = ["replay-", "demos-"]
+        .iter()
+        .find_map(|r| name.strip_prefix(r))
+        .and_then(|n| n.strip_suffix(".safetensors"));
+    first.is_some_and(|n| n.len() == 12 && n.bytes().all(|b| b.is_ascii_digit()))
+}
+
+/// A checkpoint of the layout before runs had tags (segment files
+/// `replay/{ring}-{first}.safetensors`, no `segment_tag` in its metadata)
+/// resumes to the bytes of the run that never stopped, and its run goes on
+/// writing names of that form (the checkpoint names them as they are).
+#[test]
+fn a_checkpoint_of_untagged_segments_resumes_and_keeps_their_names() {
+    use super::checkpoint::{with_meta_edited, write_atomic, Loaded};
+    use super::trainer::CHECKPOINT_KEY;
+    let line = short_case();
+    let h = HyperParams {
+        replay: 200,
+        select_every: 0,
+        ..small()
+    };
+    let dir = std::env::temp_dir().join(format!("fmsched-untagged-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let file = dir.join("checkpoint.safetensors");
+    let on_disk = || {
+        let mut names: Vec<String> = std::fs::read_dir(dir.join(super::segments::DIR))
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        names.sort();
+        names
+    };
+    let named = || {
+        let c = Loaded::read_head(&file, CHECKPOINT_KEY).unwrap();
+        let mut names: Vec<String> = super::segments::RINGS
+            .iter()
+            .flat_map(|r| c.meta[&format!("{r}_segments")].as_array().unwrap().clone())
+            .map(|s| {
+                s["file"]
+                    .as_str()
+                    .unwrap()
+                    .trim_start_matches("replay/")
+                    .to_string()
+            })
+            .collect();
+        names.sort();
+        names
+    };
+    let new = || Trainer::new(&line, Algo::ModifiedMaddpg, ObsLayout::Extended, &h, 4).unwrap();
+    let mut straight = new();
+    for _ in 0..2 {
+        let row = straight.play_episode().unwrap();
+        straight.curve.push(row);
+    }
+    // The first episode saved as fmsched wrote it before the tags.
+    let mut old = new();
+    let row = old.play_episode().unwrap();
+    old.curve.push(row);
+    old.segment_tag = None;
+    old.save(&dir).unwrap();
+    old.wait_saved().unwrap();
+    drop(old);
+    let bytes = std::fs::read(&file).unwrap();
+    write_atomic(
+        &file,
+        &with_meta_edited(&bytes, |m| {
+            m.remove("segment_tag").expect("the key is written");
+        }),
+    )
+    .unwrap();
+    let c = Loaded::read_head(&file, CHECKPOINT_KEY).unwrap();
+    assert!(!c.meta.contains_key("segment_tag"));
+    let before = on_disk();
+    assert!(
+        before.len() >= 2 && before.iter().all(|n| untagged(n)),
+        "{before:?}"
+    );
+    assert_eq!(before, named());
+    // Resumed: the names stay of that form, the bytes those of `straight`.
+    let mut resumed = new();
+    assert!(resumed.segment_tag.is_some(), "a fresh run has a tag");
+    resumed.restore(&file).unwrap();
+    assert_eq!(resumed.segment_tag, None);
+    let row = resumed.play_episode().unwrap();
+    resumed.curve.push(row);
+    resumed.save(&dir).unwrap();
+    resumed.wait_saved().unwrap();
+    let after = on_disk();
+    assert!(after.iter().all(|n| untagged(n)), "{after:?}");
+    assert!(after.iter().any(|n| !before.contains(n)), "{after:?}");
+    assert_eq!(after, named());
+    let (_, a) = straight.policy().unwrap();
+    let (_, b) = resumed.policy().unwrap();
+    assert!(a.iter().zip(&b).all(|(x, y)| x.data == y.data) && a.len() == b.len());
+    // And that checkpoint, now with `segment_tag: null`, resumes too.
+    let mut again = new();
+    again.restore(&file).unwrap();
+    assert_eq!(again.segment_tag, None);
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -110,6 +110,10 @@ pub(crate) struct Trainer {
     /// The segment files that hold each ring's records (`replay`, then
     /// `demos`) as of the last save or restore (see [`super::segments`]).
     ring_files: [RingFiles; 2],
+    /// The tag in the names of the run's segment files
+    /// ([`segments::run_tag`], kept by its checkpoint); `None` for a run
+    /// resumed from a checkpoint written before runs had tags.
+    pub(crate) segment_tag: Option<String>,
 }
 
 impl Drop for Trainer {
@@ -539,7 +543,7 @@ impl Trainer {
         let mut learner = make_learner(algo, dims, &own, h, &mut rng_init).map_err(ce)?;
         learner.sync_targets().map_err(ce)?;
         let lay = replay_layout(dims);
-        Ok(Trainer {
+        let mut t = Trainer {
             line: line.clone(),
             algo,
             obs,
@@ -568,7 +572,45 @@ impl Trainer {
             phases: Phases::default(),
             finishing: None,
             ring_files: Default::default(),
-        })
+            segment_tag: None,
+        };
+        t.tag_fresh_run(None)?;
+        Ok(t)
+    }
+
+    /// Name the run's segment files after what it is and its weights now
+    /// ([`segments::run_tag`]), but never with `avoid`: the tag of the
+    /// checkpoint already in the run's folder (`--overwrite`), whose files
+    /// must stay as they are until this run's first checkpoint replaces it.
+    /// Called when a fresh run has its starting weights ([`Trainer::new`],
+    /// and again after `--init` copied some in).
+    pub(crate) fn tag_fresh_run(&mut self, avoid: Option<&str>) -> Result<()> {
+        let identity = json!({
+            "fmsched_version": crate::VERSION,
+            "algo": self.algo.name(),
+            "obs_layout": self.obs.name(),
+            "line_fingerprint": self.line.fingerprint().to_string(),
+            "seed": self.seed.to_string(),
+            "hyper": hyper_json(&self.h),
+            "demonstrator": self.demo_choice.map(Teacher::spec),
+        });
+        let params = self
+            .learner
+            .all_params()
+            .iter()
+            .map(|(_, v)| values(v))
+            .collect::<CResult<Vec<_>>>()
+            .map_err(ce)?;
+        let mut tag = segments::run_tag(&identity.to_string(), params.iter().map(Vec::as_slice));
+        // The same run again over itself: the tag is the same, but not the
+        // names' contents (another `checkpoint_every` or `--episodes` cuts
+        // the records into other segments; another build may differ in
+        // the last bits).
+        while Some(tag.as_str()) == avoid {
+            tag = segments::run_tag(&tag, []);
+        }
+        self.segment_tag = Some(tag);
+        Ok(())
     }
 
     pub(crate) fn wall_s(&self) -> f64 {
@@ -899,6 +941,9 @@ impl Trainer {
             m.remove(&format!("{name}_pushed"));
             m.remove(&format!("{name}_segments"));
         }
+        meta.as_object_mut()
+            .expect("an object")
+            .remove("segment_tag");
         ts.serialize(CHECKPOINT_KEY, &meta)
     }
 
@@ -940,6 +985,7 @@ impl Trainer {
             "demos_pos": self.demos.pos.to_string(),
             "demos_pushed": self.demos.pushed.to_string(),
             "demos_segments": self.ring_files[1].to_json(),
+            "segment_tag": self.segment_tag,
             "best": self.best.as_ref().map(|(score, episode, _)| json!([score, episode])),
             "demonstrator": self.demo_choice.map(Teacher::spec),
             "opt_t": opt_t,
@@ -992,6 +1038,17 @@ impl Trainer {
                 .ok_or_else(|| c.err(format!("optimizer {} step count missing", opt.name)))?;
             c.load_adam(opt, t)?;
         }
+        // The run's tag goes on (a checkpoint written before runs had tags
+        // has none: its run keeps the names without one).
+        self.segment_tag = match c.meta.get("segment_tag") {
+            None | Some(Value::Null) => None,
+            Some(v) => Some(
+                v.as_str()
+                    .filter(|t| segments::is_tag(t))
+                    .ok_or_else(|| c.err(format!("segment_tag {v} is malformed")))?
+                    .to_string(),
+            ),
+        };
         let dir = path.parent().unwrap_or(Path::new("."));
         let rings = [&mut self.replay, &mut self.demos];
         for (k, (name, ring)) in segments::RINGS.into_iter().zip(rings).enumerate() {
@@ -1105,7 +1162,8 @@ impl Trainer {
             .zip([&self.replay, &self.demos])
             .enumerate()
         {
-            let (list, p) = self.ring_files[k].write_new(name, ring, dir)?;
+            let tag = self.segment_tag.as_deref();
+            let (list, p) = self.ring_files[k].write_new(name, tag, ring, dir)?;
             files.push(list);
             pending.extend(p);
         }
