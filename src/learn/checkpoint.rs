@@ -211,22 +211,27 @@ impl<'a> TensorSet<'a> {
     }
 }
 
-/// A loaded checkpoint: its metadata and tensors.
+/// A loaded checkpoint, or another file fmsched writes in the same form
+/// (a replay segment, [`super::segments`]): its metadata and tensors.
 pub(crate) struct Loaded {
     pub(crate) meta: Map<String, Value>,
     pub(crate) tensors: HashMap<String, (Vec<usize>, Vec<f32>)>,
     pub(crate) file: String,
+    /// What the file is, for its errors: `checkpoint`, `replay segment`.
+    pub(crate) what: &'static str,
 }
 
-/// The metadata entry `key` of a safetensors header (`md`), as an object.
+/// The metadata entry `key` of a safetensors header (`md`) of a `what`
+/// file, as an object.
 fn meta_entry(
     md: Option<&HashMap<String, String>>,
     key: &str,
+    what: &str,
     bad: impl Fn(String) -> Error,
 ) -> Result<Map<String, Value>> {
     let raw = md
         .and_then(|m| m.get(key))
-        .ok_or_else(|| bad(format!("no {key} metadata: not an fmsched checkpoint")))?;
+        .ok_or_else(|| bad(format!("no {key} metadata: not an fmsched {what}")))?;
     let meta: Value = serde_json::from_str(raw).map_err(|e| bad(format!("metadata: {e}")))?;
     meta.as_object()
         .cloned()
@@ -234,14 +239,22 @@ fn meta_entry(
 }
 
 impl Loaded {
+    /// The checkpoint at `path`, its metadata entry `key`.
     pub(crate) fn read(path: &Path, key: &str) -> Result<Loaded> {
+        Loaded::read_as(path, key, "checkpoint")
+    }
+
+    /// The safetensors file at `path`, a `what` of fmsched's: its metadata
+    /// entry `key` (one JSON object) and every tensor, each F32. Errors
+    /// name the file as a `what`.
+    pub(crate) fn read_as(path: &Path, key: &str, what: &'static str) -> Result<Loaded> {
         let file = path.display().to_string();
-        let bad = |m: String| Error::Train(format!("checkpoint {file}: {m}"));
+        let bad = |m: String| Error::Train(format!("{what} {file}: {m}"));
         let bytes = std::fs::read(path).map_err(|e| Error::io(&file, e))?;
         let st = safetensors::SafeTensors::deserialize(&bytes).map_err(|e| bad(e.to_string()))?;
         let (_, md) =
             safetensors::SafeTensors::read_metadata(&bytes).map_err(|e| bad(e.to_string()))?;
-        let meta = meta_entry(md.metadata().as_ref(), key, bad)?;
+        let meta = meta_entry(md.metadata().as_ref(), key, what, bad)?;
         let mut tensors = HashMap::new();
         for (name, view) in st.tensors() {
             if view.dtype() != Dtype::F32 {
@@ -258,6 +271,7 @@ impl Loaded {
             meta,
             tensors,
             file,
+            what,
         })
     }
 
@@ -289,14 +303,15 @@ impl Loaded {
         let head: Head = serde_json::from_slice(&header)
             .map_err(|e| bad(format!("header: {e}: not a safetensors file")))?;
         Ok(Loaded {
-            meta: meta_entry(head.metadata.as_ref(), key, bad)?,
+            meta: meta_entry(head.metadata.as_ref(), key, "checkpoint", bad)?,
             tensors: HashMap::new(),
             file,
+            what: "checkpoint",
         })
     }
 
     pub(crate) fn err(&self, m: impl std::fmt::Display) -> Error {
-        Error::Train(format!("checkpoint {}: {m}", self.file))
+        Error::Train(format!("{} {}: {m}", self.what, self.file))
     }
 
     /// Take tensor `name`, checking its shape.

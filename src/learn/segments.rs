@@ -219,8 +219,8 @@ impl RingFiles {
         ring.pos = (live % ring.cap as u64) as usize;
         ring.pushed = live;
         for s in segments.iter().filter(|s| s.first + s.count > live) {
-            let values = read_segment(&dir.join(&s.file), name, s, st)
-                .map_err(|m| bad(format!("{}: {m}", dir.join(&s.file).display())))?;
+            let values =
+                read_segment(&dir.join(&s.file), name, s, st).map_err(|e| bad(e.to_string()))?;
             let skip = live.saturating_sub(s.first) as usize;
             for rec in values.chunks_exact(st).skip(skip) {
                 ring.push_raw(rec);
@@ -238,51 +238,31 @@ impl RingFiles {
 
 /// The values of the segment file at `path`, checked against the
 /// checkpoint's entry `s` for the ring `name` (`stride` floats a record).
-fn read_segment(
-    path: &Path,
-    name: &str,
-    s: &Segment,
-    stride: usize,
-) -> std::result::Result<Vec<f32>, String> {
-    let bytes = std::fs::read(path).map_err(|e| e.to_string())?;
-    let st = safetensors::SafeTensors::deserialize(&bytes).map_err(|e| e.to_string())?;
-    let (_, md) = safetensors::SafeTensors::read_metadata(&bytes).map_err(|e| e.to_string())?;
-    let meta: Value = md
-        .metadata()
-        .as_ref()
-        .and_then(|m| m.get(KEY))
-        .and_then(|raw| serde_json::from_str(raw).ok())
-        .ok_or_else(|| format!("no {KEY} metadata: not a replay segment"))?;
-    let said = |k: &str| meta.get(k).and_then(Value::as_str).unwrap_or("");
+fn read_segment(path: &Path, name: &str, s: &Segment, stride: usize) -> Result<Vec<f32>> {
+    let mut f = Loaded::read_as(path, KEY, "replay segment")?;
+    let said = |k: &str| f.meta.get(k).and_then(Value::as_str).unwrap_or("");
     if said("ring") != name || said("first") != s.first.to_string() {
-        return Err(format!(
+        return Err(f.err(format!(
             "holds ring {:?} from record {:?}, the checkpoint names ring {name} from {}",
             said("ring"),
             said("first"),
             s.first
-        ));
+        )));
     }
-    let view = st
-        .tensor("records")
-        .map_err(|_| "no tensor records".to_string())?;
+    let (shape, values) = f
+        .tensors
+        .remove("records")
+        .ok_or_else(|| f.err("no tensor records"))?;
     let want = [s.count as usize, stride];
-    if view.dtype() != safetensors::Dtype::F32 || view.shape() != want {
-        return Err(format!(
-            "records are {:?} {:?}, the checkpoint wants F32 {want:?}",
-            view.dtype(),
-            view.shape()
-        ));
+    if shape != want {
+        return Err(f.err(format!(
+            "records are {shape:?}, the checkpoint wants {want:?}"
+        )));
     }
-    let values: Vec<f32> = view
-        .data()
-        .chunks_exact(4)
-        .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-        .collect();
     if hash(&values) != s.hash {
-        return Err(
-            "its records are not those the checkpoint saved (another run's, or changed since)"
-                .into(),
-        );
+        return Err(f.err(
+            "its records are not those the checkpoint saved (another run's, or changed since)",
+        ));
     }
     Ok(values)
 }
@@ -411,6 +391,7 @@ mod tests {
             meta: Default::default(),
             tensors: HashMap::new(),
             file: "run/checkpoint.safetensors".into(),
+            what: "checkpoint",
         }
     }
 
