@@ -1084,25 +1084,12 @@ impl Adam {
                 }
             }
         };
-        // Each agent's run of a parameter: `(agent, start, end)`, in order.
-        let runs = |seg: Seg, len: usize| -> Vec<(usize, usize, usize)> {
-            match seg {
-                Seg::Blocks => {
-                    let l = len / c;
-                    (0..c).map(|k| (k, k * l, (k + 1) * l)).collect()
-                }
-                Seg::Cols(h) => (0..len / (c * h))
-                    .flat_map(|row| {
-                        (0..c).map(move |k| (k, row * c * h + k * h, row * c * h + (k + 1) * h))
-                    })
-                    .collect(),
-            }
-        };
         let mut sq = vec![0.0f64; c];
+        let mut local = vec![0.0f64; c];
         for (i, g) in grads.iter().enumerate() {
             let (var, seg) = &self.vars[i];
             let len = var.elem_count();
-            let mut local = vec![0.0f64; c];
+            local.iter_mut().for_each(|l| *l = 0.0);
             let mut bad = false;
             with(g, &mut |s| {
                 if let Some(s) = s {
@@ -1110,12 +1097,7 @@ impl Adam {
                         bad = true;
                         return;
                     }
-                    for (k, a, b) in runs(*seg, len) {
-                        local[k] += s[a..b]
-                            .iter()
-                            .map(|&x| (x as f64) * (x as f64))
-                            .sum::<f64>();
-                    }
+                    add_sq_norms(*seg, s, &mut local);
                 }
             })?;
             if bad {
@@ -1136,32 +1118,43 @@ impl Adam {
                 }
             })
             .collect();
+        // Every agent's gradient scaled alike (one agent, or no clipping):
+        // a parameter is then one run, whatever its segments (the update
+        // is element by element).
+        let uniform = scale.iter().all(|s| s.to_bits() == scale[0].to_bits());
         self.t += 1;
         let bc1 = 1.0 - BETA1.powi(self.t.min(i32::MAX as u64) as i32);
         let bc2 = 1.0 - BETA2.powi(self.t.min(i32::MAX as u64) as i32);
         let lr = self.lr as f32;
-        let k = AdamConsts { bc1, bc2, lr };
-        let update = |w: &mut [f32], m: &mut [f32], v: &mut [f32], g: Option<&[f32]>, sc: f32| {
-            adam_kernel(&k, w, m, v, g, sc)
+        // `lr * (m / bc1) / (sqrt(v / bc2) + eps)` with the bias corrections
+        // folded into two constants (as PyTorch's Adam does): one square root
+        // and one division per element.
+        let k = AdamConsts {
+            step: lr / bc1,
+            inv_sqrt_bc2: 1.0 / bc2.sqrt(),
         };
+        let kernel = adam_kernel();
         for (i, g) in grads.iter().enumerate() {
-            let (var, seg) = self.vars[i].clone();
+            let (var, seg) = &self.vars[i];
             let len = var.elem_count();
             let off = self.offs[i];
             let (m, v) = (&mut self.m[off..off + len], &mut self.v[off..off + len]);
-            let rs = runs(seg, len);
             let mut res = Ok(());
             with(g, &mut |s| {
-                res = write(&var, |w| {
-                    for &(k, a, b) in &rs {
-                        update(
+                res = write(var, |w| {
+                    if uniform {
+                        return kernel(&k, w, m, v, s, scale[0]);
+                    }
+                    for_runs(*seg, c, len, |ag, a, b| {
+                        kernel(
+                            &k,
                             &mut w[a..b],
                             &mut m[a..b],
                             &mut v[a..b],
                             s.map(|s| &s[a..b]),
-                            scale[k],
-                        );
-                    }
+                            scale[ag],
+                        )
+                    });
                 });
             })?;
             res?;
@@ -1170,37 +1163,114 @@ impl Adam {
     }
 }
 
-struct AdamConsts {
-    bc1: f32,
-    bc2: f32,
-    lr: f32,
+/// `f(agent, start, end)` on each agent's run of a parameter of `len`
+/// elements, in order.
+fn for_runs(seg: Seg, c: usize, len: usize, mut f: impl FnMut(usize, usize, usize)) {
+    match seg {
+        Seg::Blocks => {
+            let l = len / c;
+            for k in 0..c {
+                f(k, k * l, (k + 1) * l)
+            }
+        }
+        Seg::Cols(h) => {
+            for row in 0..len / (c * h) {
+                for k in 0..c {
+                    f(k, row * c * h + k * h, row * c * h + (k + 1) * h)
+                }
+            }
+        }
+    }
 }
 
-/// The Adam update of one run of parameters; `g = None` is a zero gradient.
-/// The arithmetic is the per-tensor Adam's, element for element (no fused
-/// multiply-add), so results are the same whatever the vector width.
-fn adam_kernel(
-    k: &AdamConsts,
-    w: &mut [f32],
-    m: &mut [f32],
-    v: &mut [f32],
-    g: Option<&[f32]>,
-    sc: f32,
-) {
+/// The sum of the squares (in `f64`) of a run, element by element in order.
+#[inline(always)]
+fn sq_sum(s: &[f32]) -> f64 {
+    s.iter().map(|&x| (x as f64) * (x as f64)).sum::<f64>()
+}
+
+/// Adds to `local[k]` the sum of the squares of agent `k`'s runs of the
+/// gradient `s`, each run summed in order from zero and the runs added in
+/// order (the per-agent optimizers' sums, bit for bit). Each run's sum is
+/// one chain of dependent additions, so runs are summed several at once
+/// (independent chains side by side) where there are several: the
+/// agents' blocks together, and the columns' runs eight at a time.
+fn add_sq_norms(seg: Seg, s: &[f32], local: &mut [f64]) {
+    let c = local.len();
+    match seg {
+        Seg::Blocks => {
+            let l = s.len() / c;
+            if c == 1 {
+                local[0] += sq_sum(s);
+                return;
+            }
+            let mut k0 = 0;
+            while k0 < c {
+                let w = (c - k0).min(4);
+                let mut acc = [0.0f64; 4];
+                for j in 0..l {
+                    for (q, a) in acc.iter_mut().enumerate().take(w) {
+                        let x = s[(k0 + q) * l + j] as f64;
+                        *a += x * x;
+                    }
+                }
+                for (q, a) in acc.iter().enumerate().take(w) {
+                    local[k0 + q] += a;
+                }
+                k0 += w;
+            }
+        }
+        Seg::Cols(h) => {
+            const W: usize = 8;
+            let runs = s.len() / h;
+            let mut q = 0;
+            while q + W <= runs {
+                let blk = &s[q * h..(q + W) * h];
+                let mut acc = [0.0f64; W];
+                for j in 0..h {
+                    for (l, a) in acc.iter_mut().enumerate() {
+                        let x = blk[l * h + j] as f64;
+                        *a += x * x;
+                    }
+                }
+                for (l, a) in acc.iter().enumerate() {
+                    local[(q + l) % c] += a;
+                }
+                q += W;
+            }
+            for q in q..runs {
+                local[q % c] += sq_sum(&s[q * h..(q + 1) * h]);
+            }
+        }
+    }
+}
+
+struct AdamConsts {
+    /// `lr / bc1`.
+    step: f32,
+    /// `1 / sqrt(bc2)`.
+    inv_sqrt_bc2: f32,
+}
+
+type AdamKernel = fn(&AdamConsts, &mut [f32], &mut [f32], &mut [f32], Option<&[f32]>, f32);
+
+/// The Adam update of one run of parameters (`g = None` is a zero
+/// gradient) for this CPU, chosen once a step. The arithmetic is the
+/// per-tensor Adam's, element for element (no fused multiply-add), so
+/// results are the same whatever the vector width.
+fn adam_kernel() -> AdamKernel {
     #[cfg(target_arch = "x86_64")]
     {
         if std::is_x86_feature_detected!("avx512f") {
             // SAFETY: the CPU has AVX-512F (checked just above).
-            unsafe { adam_avx512(k, w, m, v, g, sc) };
-            return;
+            return |k, w, m, v, g, sc| unsafe { adam_avx512(k, w, m, v, g, sc) };
         }
         if std::is_x86_feature_detected!("avx2") {
             // SAFETY: the CPU has AVX2 (checked just above).
-            unsafe { adam_avx2(k, w, m, v, g, sc) };
-            return;
+            return |k, w, m, v, g, sc| unsafe { adam_avx2(k, w, m, v, g, sc) };
         }
     }
-    adam_plain(k, w, m, v, g, sc)
+    adam_plain
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -1238,11 +1308,7 @@ fn adam_plain(
     g: Option<&[f32]>,
     sc: f32,
 ) {
-    // `lr * (m / bc1) / (sqrt(v / bc2) + eps)` with the bias corrections
-    // folded into two constants (as PyTorch's Adam does): one square root
-    // and one division per element.
-    let step = k.lr / k.bc1;
-    let inv_sqrt_bc2 = 1.0 / k.bc2.sqrt();
+    let (step, inv_sqrt_bc2) = (k.step, k.inv_sqrt_bc2);
     // Moments below the smallest normal f32 are set to zero: a moment of a
     // parameter whose gradient stays zero decays (by 0.9 a step for `m`)
     // through the subnormal range, and arithmetic on subnormals costs the
