@@ -971,16 +971,50 @@ pub(crate) fn soft_update(
     tau: f64,
 ) -> CResult<()> {
     let tau = tau as f32;
+    let kernel = soft_kernel();
     for ((_, o), (_, t)) in online.iter().zip(target) {
-        read(o.as_tensor(), |ov| {
-            write(t, |tv| {
-                for (x, y) in tv.iter_mut().zip(ov) {
-                    *x = tau * y + (1.0 - tau) * *x;
-                }
-            })
-        })??;
+        read(o.as_tensor(), |ov| write(t, |tv| kernel(tv, ov, tau)))??;
     }
     Ok(())
+}
+
+type SoftKernel = fn(&mut [f32], &[f32], f32);
+
+/// `t <- tau * o + (1 - tau) * t` element by element for this CPU (the same
+/// two products and one sum per element at any vector width: no fused
+/// multiply-add).
+fn soft_kernel() -> SoftKernel {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU has AVX-512F (checked just above).
+            return |t, o, tau| unsafe { soft_avx512(t, o, tau) };
+        }
+        if std::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2 (checked just above).
+            return |t, o, tau| unsafe { soft_avx2(t, o, tau) };
+        }
+    }
+    soft_plain
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn soft_avx512(t: &mut [f32], o: &[f32], tau: f32) {
+    soft_plain(t, o, tau)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn soft_avx2(t: &mut [f32], o: &[f32], tau: f32) {
+    soft_plain(t, o, tau)
+}
+
+#[inline(always)]
+fn soft_plain(t: &mut [f32], o: &[f32], tau: f32) {
+    for (x, y) in t.iter_mut().zip(o) {
+        *x = tau * y + (1.0 - tau) * *x;
+    }
 }
 
 /// `target <- online`, pairwise.
