@@ -93,7 +93,7 @@ impl Ddpg {
         let (gw1, gb1) = first.grad(x, &b.act, |_, _| false, &gz)?;
         let mut gs = vec![Grad::S(&gw1), Grad::S(&gb1)];
         for (w, b) in &rest {
-            gs.push(Grad::S(w));
+            gs.push(Grad::T(w));
             gs.push(Grad::S(b));
         }
         self.critic_opt.step(&gs)?;

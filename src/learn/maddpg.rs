@@ -248,7 +248,7 @@ impl Critics {
             gs.push(Grad::S(b));
         }
         for (w, b) in &rest {
-            gs.push(Grad::S(w));
+            gs.push(Grad::T(w));
             gs.push(Grad::S(b));
         }
         self.opt.step(&gs)?;

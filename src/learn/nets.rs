@@ -72,9 +72,15 @@ impl InplaceOp1 for Write<'_> {
 }
 
 /// Change a variable's values in place. `f` must not touch `v` itself.
-pub(crate) fn write(v: &Var, mut f: impl FnMut(&mut [f32])) -> CResult<()> {
+pub(crate) fn write(v: &Var, f: impl FnMut(&mut [f32])) -> CResult<()> {
+    write_t(v.as_tensor(), f)
+}
+
+/// Change a tensor's values in place (a fresh result that nothing else
+/// reads, such as a matmul's output): no copy into a `Vec` and back.
+pub(crate) fn write_t(t: &Tensor, mut f: impl FnMut(&mut [f32])) -> CResult<()> {
     let op = Write(RefCell::new(&mut f));
-    v.as_tensor().inplace_op1(&op)
+    t.inplace_op1(&op)
 }
 
 /// The values of a variable, flattened.
@@ -214,25 +220,26 @@ impl SLin {
         h.matmul(&w)?.add(&ones.matmul(&b)?)
     }
 
-    /// `h [c, n, in] -> [c, n, out]` as plain values, no autograd (the
-    /// bias added in Rust; `relu` applied when asked).
-    pub(crate) fn forward_plain(&self, h: &Tensor, relu: bool) -> CResult<Vec<f32>> {
+    /// `h [c, n, in] -> [c, n, out]`, no autograd (the bias added in Rust,
+    /// in place on the matmul's output; `relu` applied when asked).
+    pub(crate) fn forward_plain(&self, h: &Tensor, relu: bool) -> CResult<Tensor> {
         let (_, n, _) = h.dims3()?;
         let no = self.n_out;
         let y = h.matmul(&self.w.as_tensor().detach())?;
-        let mut out = read(&y, <[f32]>::to_vec)?;
         read(self.b.as_tensor(), |b| {
-            for (i, row) in out.chunks_mut(no).enumerate() {
-                let k = i / n;
-                for (v, bv) in row.iter_mut().zip(&b[k * no..(k + 1) * no]) {
-                    *v += bv;
-                    if relu {
-                        *v = v.max(0.0);
+            write_t(&y, |out| {
+                for (i, row) in out.chunks_mut(no).enumerate() {
+                    let k = i / n;
+                    for (v, bv) in row.iter_mut().zip(&b[k * no..(k + 1) * no]) {
+                        *v += bv;
+                        if relu {
+                            *v = v.max(0.0);
+                        }
                     }
                 }
-            }
-        })?;
-        Ok(out)
+            })
+        })??;
+        Ok(y)
     }
 
     /// Agent `k`'s layer in the PyTorch layout: `w [out, in]`, `b [out]`.
@@ -360,8 +367,7 @@ impl SMlp {
         let mut h = x.reshape((kc, rows, i0))?;
         let last = self.layers.len() - 1;
         for (i, l) in self.layers.iter().enumerate() {
-            let v = l.forward_plain(&h, i < last)?;
-            h = Tensor::from_vec(v, (kc, rows, l.n_out), &Device::Cpu)?;
+            h = l.forward_plain(&h, i < last)?;
         }
         h.reshape((c, n, self.layers[last].n_out))
     }
@@ -586,17 +592,9 @@ impl Wide {
                     .copy_from_slice(&gz[(k * n + r) * h..(k * n + r + 1) * h]);
             }
         }
-        let n_in = self.n_cont + self.slots * self.a;
-        let gt = Tensor::from_slice(&g2, (n, ch), &Device::Cpu)?;
-        let gx = x.t()?.matmul(&gt)?;
-        // The dense rows' gradient, then zeros for the action rows (filled
-        // by index below): no pass of zeros over the dense part.
-        let mut gw = read(&gx, |gx| {
-            let mut gw = Vec::with_capacity(n_in * ch);
-            gw.extend_from_slice(gx);
-            gw
-        })?;
-        gw.resize(n_in * ch, 0.0);
+        // The bias's and the action rows' gradients (by index) first, so
+        // that `g2` then moves into the matmul's input without a copy.
+        let mut ga = vec![0.0f32; self.slots * self.a * ch];
         let mut gb = vec![0.0f32; ch];
         for r in 0..n {
             let g = &g2[r * ch..(r + 1) * ch];
@@ -608,8 +606,8 @@ impl Wide {
                     if skip(j, k) {
                         continue;
                     }
-                    let row = self.n_cont + j * self.a + aj[r];
-                    for (s, v) in gw[row * ch + k * h..row * ch + (k + 1) * h]
+                    let row = j * self.a + aj[r];
+                    for (s, v) in ga[row * ch + k * h..row * ch + (k + 1) * h]
                         .iter_mut()
                         .zip(&g[k * h..(k + 1) * h])
                     {
@@ -618,6 +616,16 @@ impl Wide {
                 }
             }
         }
+        let n_in = self.n_cont + self.slots * self.a;
+        let gt = Tensor::from_vec(g2, (n, ch), &Device::Cpu)?;
+        let gx = x.t()?.matmul(&gt)?;
+        // The dense rows' gradient, then the action rows'.
+        let mut gw = read(&gx, |gx| {
+            let mut gw = Vec::with_capacity(n_in * ch);
+            gw.extend_from_slice(gx);
+            gw
+        })?;
+        gw.extend_from_slice(&ga);
         Ok((gw, gb))
     }
 
@@ -798,18 +806,18 @@ impl SCritic {
         let n = x.dim(0)?;
         let z = self.first.pre(x, acts, |_, _| false)?;
         let zd = self.demand_pre(d)?;
-        let (_, mut pres) = self.forward_keep(&z, zd.as_deref(), n)?;
-        Ok(pres.pop().expect("a critic has layers"))
+        let (_, pres) = self.forward_keep(&z, zd.as_deref(), n)?;
+        read(pres.last().expect("a critic has layers"), <[f32]>::to_vec)
     }
 
     /// The forward pass after the first layers, by hand: every layer's
-    /// input (`[c, n, in]` tensors, after the ReLU) and pre-activation.
+    /// input (`[c, n, in]`, after the ReLU) and pre-activation.
     fn forward_keep(
         &self,
         z: &[f32],
         zd: Option<&[f32]>,
         n: usize,
-    ) -> CResult<(Vec<Tensor>, Vec<Vec<f32>>)> {
+    ) -> CResult<(Vec<Tensor>, Vec<Tensor>)> {
         let (c, h) = (self.first.c, self.first.h);
         let hd = match (&self.demand, zd) {
             (Some(dl), Some(_)) => dl.h,
@@ -832,7 +840,7 @@ impl SCritic {
         for (i, l) in self.rest.iter().enumerate() {
             let p = l.forward_plain(&inputs[i], false)?;
             if i + 1 < self.rest.len() {
-                let a: Vec<f32> = p.iter().map(|v| v.max(0.0)).collect();
+                let a: Vec<f32> = read(&p, |p| p.iter().map(|v| v.max(0.0)).collect())?;
                 inputs.push(Tensor::from_vec(a, (c, n, l.n_out), &Device::Cpu)?);
             }
             pres.push(p);
@@ -852,50 +860,59 @@ impl SCritic {
         zd: Option<&[f32]>,
         y: &[f32],
         n: usize,
-    ) -> CResult<(f32, Vec<f32>, Option<Vec<f32>>, Vec<(Vec<f32>, Vec<f32>)>)> {
+    ) -> CResult<(f32, Vec<f32>, Option<Vec<f32>>, Vec<(Tensor, Vec<f32>)>)> {
         let (c, h) = (self.first.c, self.first.h);
         let (inputs, pres) = self.forward_keep(z, zd, n)?;
         let q = pres.last().expect("a critic has layers");
         let mut loss = 0.0f32;
-        let mut g: Vec<f32> = q
-            .iter()
-            .zip(y)
-            .map(|(q, y)| {
-                let e = q - y;
-                loss += e * e;
-                2.0 * e / n as f32
-            })
-            .collect();
+        let g: Vec<f32> = read(q, |q| {
+            q.iter()
+                .zip(y)
+                .map(|(q, y)| {
+                    let e = q - y;
+                    loss += e * e;
+                    2.0 * e / n as f32
+                })
+                .collect()
+        })?;
         let loss = loss / n as f32;
+        // The gradient stays a tensor from layer to layer: the matmuls'
+        // outputs are masked in place, never copied out and back.
+        let mut g = Tensor::from_vec(g, q.shape(), &Device::Cpu)?;
         let mut out = Vec::with_capacity(self.rest.len());
-        let mut g0 = Vec::new();
+        let mut g0 = None;
         for i in (0..self.rest.len()).rev() {
             let l = &self.rest[i];
             let no = l.n_out;
-            let gt = Tensor::from_slice(&g, (c, n, no), &Device::Cpu)?;
-            let gw = read(&inputs[i].transpose(1, 2)?.matmul(&gt)?, <[f32]>::to_vec)?;
+            let gw = inputs[i].transpose(1, 2)?.matmul(&g)?;
             let mut gb = vec![0.0f32; c * no];
-            for (gbk, gk) in gb.chunks_exact_mut(no).zip(g.chunks_exact(n * no)) {
-                for row in gk.chunks_exact(no) {
-                    for (s, v) in gbk.iter_mut().zip(row) {
-                        *s += v;
+            read(&g, |g| {
+                for (gbk, gk) in gb.chunks_exact_mut(no).zip(g.chunks_exact(n * no)) {
+                    for row in gk.chunks_exact(no) {
+                        for (s, v) in gbk.iter_mut().zip(row) {
+                            *s += v;
+                        }
                     }
                 }
-            }
+            })?;
             out.push((gw, gb));
-            let gin = gt.matmul(&l.w.as_tensor().detach().transpose(1, 2)?)?;
-            let mut gin = read(&gin, <[f32]>::to_vec)?;
+            let gin = g.matmul(&l.w.as_tensor().detach().transpose(1, 2)?)?;
             if i > 0 {
-                for (gv, &p) in gin.iter_mut().zip(&pres[i - 1]) {
-                    *gv = if p <= 0.0 { 0.0 } else { *gv };
-                }
+                read(&pres[i - 1], |pre| {
+                    write_t(&gin, |gin| {
+                        for (gv, &p) in gin.iter_mut().zip(pre) {
+                            *gv = if p <= 0.0 { 0.0 } else { *gv };
+                        }
+                    })
+                })??;
                 g = gin;
             } else {
-                g0 = gin;
+                g0 = Some(gin);
             }
         }
         out.reverse();
-        let w0 = g0.len() / (c * n);
+        let g0 = g0.expect("a critic has layers");
+        let (_, _, w0) = g0.dims3()?;
         let hd = w0 - h;
         let mut gz = vec![0.0f32; c * n * h];
         let mut gzd = zd.map(|_| vec![0.0f32; c * n * hd]);
@@ -905,20 +922,22 @@ impl SCritic {
                 *o = if p > 0.0 { g } else { 0.0 };
             }
         };
-        for (i, row) in g0.chunks_exact(w0).enumerate() {
-            relu_back(
-                &mut gz[i * h..(i + 1) * h],
-                &z[i * h..(i + 1) * h],
-                &row[..h],
-            );
-            if let (Some(gzd), Some(zd)) = (gzd.as_mut(), zd) {
+        read(&g0, |g0| {
+            for (i, row) in g0.chunks_exact(w0).enumerate() {
                 relu_back(
-                    &mut gzd[i * hd..(i + 1) * hd],
-                    &zd[i * hd..(i + 1) * hd],
-                    &row[h..],
+                    &mut gz[i * h..(i + 1) * h],
+                    &z[i * h..(i + 1) * h],
+                    &row[..h],
                 );
+                if let (Some(gzd), Some(zd)) = (gzd.as_mut(), zd) {
+                    relu_back(
+                        &mut gzd[i * hd..(i + 1) * hd],
+                        &zd[i * hd..(i + 1) * hd],
+                        &row[h..],
+                    );
+                }
             }
-        }
+        })?;
         Ok((loss, gz, gzd, out))
     }
 

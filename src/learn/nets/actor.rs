@@ -16,7 +16,7 @@
 //!
 //! ReLU's derivative is 1 at 0, as candle's autograd takes it.
 
-use super::{read, CResult, SLin, SMlp};
+use super::{read, write_t, CResult, SLin, SMlp};
 use candle_core::{Device, Tensor};
 
 /// What the actors' step needs besides the networks, for `c` agents and `n`
@@ -75,16 +75,16 @@ pub(crate) fn actor_loss_grads(
     let (kc, rows) = actors.batch_of(c, n)?;
     // Actor forward, keeping each layer's input and pre-activation.
     let mut inputs = vec![b.obs.reshape((kc, rows, o))?];
-    let mut pres: Vec<Vec<f32>> = Vec::with_capacity(actors.layers.len());
+    let mut pres: Vec<Tensor> = Vec::with_capacity(actors.layers.len());
     for (i, l) in actors.layers.iter().enumerate() {
         let p = l.forward_plain(&inputs[i], false)?;
         if i + 1 < actors.layers.len() {
-            let h: Vec<f32> = p.iter().map(|v| v.max(0.0)).collect();
+            let h: Vec<f32> = read(&p, |p| p.iter().map(|v| v.max(0.0)).collect())?;
             inputs.push(Tensor::from_vec(h, (kc, rows, l.n_out), cpu)?);
         }
         pres.push(p);
     }
-    let logits = pres.last().expect("an actor has layers");
+    let logits = &read(pres.last().expect("an actor has layers"), <[f32]>::to_vec)?;
     let mneg = |k: usize, r: usize, j: usize| -> f32 {
         if b.masks[k][r * a + j] > 0.5 {
             0.0
@@ -121,41 +121,42 @@ pub(crate) fn actor_loss_grads(
     }
     // The critics with the agent's relaxed action.
     let ak = Tensor::from_vec(hard_st, (c, n, a), cpu)?;
-    let own = read(&ak.matmul(&b.soft_rows)?, <[f32]>::to_vec)?;
     let hh = b.zc.len() / (c * n);
     let hd = b.zd.as_ref().map_or(0, |v| v.len() / (c * n));
     let w0 = hh + hd;
     let mut z1 = vec![0.0f32; c * n * hh];
     let mut h0 = vec![0.0f32; c * n * w0];
-    for (i, (z1r, h0r)) in z1
-        .chunks_exact_mut(hh)
-        .zip(h0.chunks_exact_mut(w0))
-        .enumerate()
-    {
-        let zc = &b.zc[i * hh..(i + 1) * hh];
-        let ownr = &own[i * hh..(i + 1) * hh];
-        for (((z, h), &zc), &o) in z1r.iter_mut().zip(&mut h0r[..hh]).zip(zc).zip(ownr) {
-            let v = zc + o;
-            *z = v;
-            *h = v.max(0.0);
-        }
-        if let Some(zd) = &b.zd {
-            for (h, &v) in h0r[hh..].iter_mut().zip(&zd[i * hd..(i + 1) * hd]) {
+    read(&ak.matmul(&b.soft_rows)?, |own| {
+        for (i, (z1r, h0r)) in z1
+            .chunks_exact_mut(hh)
+            .zip(h0.chunks_exact_mut(w0))
+            .enumerate()
+        {
+            let zc = &b.zc[i * hh..(i + 1) * hh];
+            let ownr = &own[i * hh..(i + 1) * hh];
+            for (((z, h), &zc), &o) in z1r.iter_mut().zip(&mut h0r[..hh]).zip(zc).zip(ownr) {
+                let v = zc + o;
+                *z = v;
                 *h = v.max(0.0);
             }
+            if let Some(zd) = &b.zd {
+                for (h, &v) in h0r[hh..].iter_mut().zip(&zd[i * hd..(i + 1) * hd]) {
+                    *h = v.max(0.0);
+                }
+            }
         }
-    }
+    })?;
     let mut c_inputs = vec![Tensor::from_vec(h0, (c, n, w0), cpu)?];
-    let mut c_pres: Vec<Vec<f32>> = Vec::with_capacity(critic_rest.len());
+    let mut c_pres: Vec<Tensor> = Vec::with_capacity(critic_rest.len());
     for (i, l) in critic_rest.iter().enumerate() {
         let p = l.forward_plain(&c_inputs[i], false)?;
         if i + 1 < critic_rest.len() {
-            let h: Vec<f32> = p.iter().map(|v| v.max(0.0)).collect();
+            let h: Vec<f32> = read(&p, |p| p.iter().map(|v| v.max(0.0)).collect())?;
             c_inputs.push(Tensor::from_vec(h, (c, n, l.n_out), cpu)?);
         }
         c_pres.push(p);
     }
-    let q = c_pres.last().expect("a critic has layers");
+    let q = &read(c_pres.last().expect("a critic has layers"), <[f32]>::to_vec)?;
     // The Q term: its value and its gradient at Q.
     let coef: Vec<f32> = (0..c)
         .map(|k| {
@@ -176,49 +177,51 @@ pub(crate) fn actor_loss_grads(
             g[k * n + r] = coef[k];
         }
     }
-    // Back through the critics' later layers (weights constant).
+    // Back through the critics' later layers (weights constant); the
+    // gradient stays a tensor, masked in place.
+    let last = critic_rest.last().expect("a critic has layers");
+    let mut gt = Tensor::from_vec(g, (c, n, last.n_out), cpu)?;
     for i in (0..critic_rest.len()).rev() {
         let l = &critic_rest[i];
-        let gt = Tensor::from_vec(g, (c, n, l.n_out), cpu)?;
-        let mut gin = read(
-            &gt.matmul(&l.w.as_tensor().detach().transpose(1, 2)?)?,
-            <[f32]>::to_vec,
-        )?;
+        let gin = gt.matmul(&l.w.as_tensor().detach().transpose(1, 2)?)?;
         if i > 0 {
-            relu_back(&mut gin, &c_pres[i - 1]);
+            relu_back_t(&gin, &c_pres[i - 1])?;
         }
-        g = gin;
+        gt = gin;
     }
     // At the first layer's state-action branch, then at the relaxed action.
     let mut gz = vec![0.0f32; c * n * hh];
-    for ((gzr, z1r), gr) in gz
-        .chunks_exact_mut(hh)
-        .zip(z1.chunks_exact(hh))
-        .zip(g.chunks_exact(w0))
-    {
-        for ((o, &zv), &gv) in gzr.iter_mut().zip(z1r).zip(&gr[..hh]) {
-            *o = if zv >= 0.0 { gv } else { 0.0 };
+    read(&gt, |g| {
+        for ((gzr, z1r), gr) in gz
+            .chunks_exact_mut(hh)
+            .zip(z1.chunks_exact(hh))
+            .zip(g.chunks_exact(w0))
+        {
+            for ((o, &zv), &gv) in gzr.iter_mut().zip(z1r).zip(&gr[..hh]) {
+                *o = if zv >= 0.0 { gv } else { 0.0 };
+            }
         }
-    }
+    })?;
     let gzt = Tensor::from_vec(gz, (c, n, hh), cpu)?;
-    let g_ak = read(&gzt.matmul(&b.soft_rows.transpose(1, 2)?)?, <[f32]>::to_vec)?;
     // Through the softmax to the logits, then the policy terms' gradients.
     let mut gl = vec![0.0f32; c * n * a];
-    for i in 0..c * n {
-        let o = i * a;
-        let dot: f32 = (0..a).map(|j| g_ak[o + j] * soft[o + j]).sum();
-        for j in 0..a {
-            gl[o + j] = soft[o + j] * (g_ak[o + j] - dot) / t.temp;
+    read(&gzt.matmul(&b.soft_rows.transpose(1, 2)?)?, |g_ak| {
+        for i in 0..c * n {
+            let o = i * a;
+            let dot: f32 = (0..a).map(|j| g_ak[o + j] * soft[o + j]).sum();
+            for j in 0..a {
+                gl[o + j] = soft[o + j] * (g_ak[o + j] - dot) / t.temp;
+            }
         }
-    }
+    })?;
     loss += policy_terms_grad(logits, b, t, c, n, a, &mneg, &mut gl);
     // Back through the actor.
     let mut grads = Vec::with_capacity(actors.layers.len());
-    let mut g = gl;
+    let no = actors.layers.last().expect("an actor has layers").n_out;
+    let mut gt = Tensor::from_vec(gl, (kc, rows, no), cpu)?;
     for i in (0..actors.layers.len()).rev() {
         let l = &actors.layers[i];
         let no = l.n_out;
-        let gt = Tensor::from_vec(g, (kc, rows, no), cpu)?;
         let gw = read(&inputs[i].transpose(1, 2)?.matmul(&gt)?, <[f32]>::to_vec)?;
         let mut gb = vec![0.0f32; kc * no];
         read(&gt, |gv| {
@@ -232,12 +235,9 @@ pub(crate) fn actor_loss_grads(
         })?;
         grads.push((gw, gb));
         if i > 0 {
-            let mut gin = read(
-                &gt.matmul(&l.w.as_tensor().detach().transpose(1, 2)?)?,
-                <[f32]>::to_vec,
-            )?;
-            relu_back(&mut gin, &pres[i - 1]);
-            g = gin;
+            let gin = gt.matmul(&l.w.as_tensor().detach().transpose(1, 2)?)?;
+            relu_back_t(&gin, &pres[i - 1])?;
+            gt = gin;
         } else {
             break;
         }
@@ -320,10 +320,15 @@ fn policy_terms_grad(
 }
 
 /// The ReLU's derivative as this module takes it (1 at 0: only negative
-/// pre-activations stop the gradient), applied to `g` in place. A select,
-/// not a conditional store, so that it vectorises.
-fn relu_back(g: &mut [f32], pre: &[f32]) {
-    for (gv, &p) in g.iter_mut().zip(pre) {
-        *gv = if p < 0.0 { 0.0 } else { *gv };
-    }
+/// pre-activations stop the gradient), applied in place to `g`, a fresh
+/// matmul output. A select, not a conditional store, so that it
+/// vectorises.
+fn relu_back_t(g: &Tensor, pre: &Tensor) -> CResult<()> {
+    read(pre, |pre| {
+        write_t(g, |g| {
+            for (gv, &p) in g.iter_mut().zip(pre) {
+                *gv = if p < 0.0 { 0.0 } else { *gv };
+            }
+        })
+    })?
 }
