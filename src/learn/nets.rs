@@ -72,9 +72,15 @@ impl InplaceOp1 for Write<'_> {
 }
 
 /// Change a variable's values in place. `f` must not touch `v` itself.
-pub(crate) fn write(v: &Var, mut f: impl FnMut(&mut [f32])) -> CResult<()> {
+pub(crate) fn write(v: &Var, f: impl FnMut(&mut [f32])) -> CResult<()> {
+    write_t(v.as_tensor(), f)
+}
+
+/// Change a tensor's values in place (a fresh result that nothing else
+/// reads, such as a matmul's output): no copy into a `Vec` and back.
+pub(crate) fn write_t(t: &Tensor, mut f: impl FnMut(&mut [f32])) -> CResult<()> {
     let op = Write(RefCell::new(&mut f));
-    v.as_tensor().inplace_op1(&op)
+    t.inplace_op1(&op)
 }
 
 /// The values of a variable, flattened.
@@ -214,25 +220,26 @@ impl SLin {
         h.matmul(&w)?.add(&ones.matmul(&b)?)
     }
 
-    /// `h [c, n, in] -> [c, n, out]` as plain values, no autograd (the
-    /// bias added in Rust; `relu` applied when asked).
-    pub(crate) fn forward_plain(&self, h: &Tensor, relu: bool) -> CResult<Vec<f32>> {
+    /// `h [c, n, in] -> [c, n, out]`, no autograd (the bias added in Rust,
+    /// in place on the matmul's output; `relu` applied when asked).
+    pub(crate) fn forward_plain(&self, h: &Tensor, relu: bool) -> CResult<Tensor> {
         let (_, n, _) = h.dims3()?;
         let no = self.n_out;
         let y = h.matmul(&self.w.as_tensor().detach())?;
-        let mut out = read(&y, <[f32]>::to_vec)?;
         read(self.b.as_tensor(), |b| {
-            for (i, row) in out.chunks_mut(no).enumerate() {
-                let k = i / n;
-                for (v, bv) in row.iter_mut().zip(&b[k * no..(k + 1) * no]) {
-                    *v += bv;
-                    if relu {
-                        *v = v.max(0.0);
+            write_t(&y, |out| {
+                for (i, row) in out.chunks_mut(no).enumerate() {
+                    let k = i / n;
+                    for (v, bv) in row.iter_mut().zip(&b[k * no..(k + 1) * no]) {
+                        *v += bv;
+                        if relu {
+                            *v = v.max(0.0);
+                        }
                     }
                 }
-            }
-        })?;
-        Ok(out)
+            })
+        })??;
+        Ok(y)
     }
 
     /// Agent `k`'s layer in the PyTorch layout: `w [out, in]`, `b [out]`.
@@ -360,8 +367,7 @@ impl SMlp {
         let mut h = x.reshape((kc, rows, i0))?;
         let last = self.layers.len() - 1;
         for (i, l) in self.layers.iter().enumerate() {
-            let v = l.forward_plain(&h, i < last)?;
-            h = Tensor::from_vec(v, (kc, rows, l.n_out), &Device::Cpu)?;
+            h = l.forward_plain(&h, i < last)?;
         }
         h.reshape((c, n, self.layers[last].n_out))
     }
@@ -586,17 +592,9 @@ impl Wide {
                     .copy_from_slice(&gz[(k * n + r) * h..(k * n + r + 1) * h]);
             }
         }
-        let n_in = self.n_cont + self.slots * self.a;
-        let gt = Tensor::from_slice(&g2, (n, ch), &Device::Cpu)?;
-        let gx = x.t()?.matmul(&gt)?;
-        // The dense rows' gradient, then zeros for the action rows (filled
-        // by index below): no pass of zeros over the dense part.
-        let mut gw = read(&gx, |gx| {
-            let mut gw = Vec::with_capacity(n_in * ch);
-            gw.extend_from_slice(gx);
-            gw
-        })?;
-        gw.resize(n_in * ch, 0.0);
+        // The bias's and the action rows' gradients (by index) first, so
+        // that `g2` then moves into the matmul's input without a copy.
+        let mut ga = vec![0.0f32; self.slots * self.a * ch];
         let mut gb = vec![0.0f32; ch];
         for r in 0..n {
             let g = &g2[r * ch..(r + 1) * ch];
@@ -608,8 +606,8 @@ impl Wide {
                     if skip(j, k) {
                         continue;
                     }
-                    let row = self.n_cont + j * self.a + aj[r];
-                    for (s, v) in gw[row * ch + k * h..row * ch + (k + 1) * h]
+                    let row = j * self.a + aj[r];
+                    for (s, v) in ga[row * ch + k * h..row * ch + (k + 1) * h]
                         .iter_mut()
                         .zip(&g[k * h..(k + 1) * h])
                     {
@@ -618,6 +616,16 @@ impl Wide {
                 }
             }
         }
+        let n_in = self.n_cont + self.slots * self.a;
+        let gt = Tensor::from_vec(g2, (n, ch), &Device::Cpu)?;
+        let gx = x.t()?.matmul(&gt)?;
+        // The dense rows' gradient, then the action rows'.
+        let mut gw = read(&gx, |gx| {
+            let mut gw = Vec::with_capacity(n_in * ch);
+            gw.extend_from_slice(gx);
+            gw
+        })?;
+        gw.extend_from_slice(&ga);
         Ok((gw, gb))
     }
 
@@ -798,18 +806,18 @@ impl SCritic {
         let n = x.dim(0)?;
         let z = self.first.pre(x, acts, |_, _| false)?;
         let zd = self.demand_pre(d)?;
-        let (_, mut pres) = self.forward_keep(&z, zd.as_deref(), n)?;
-        Ok(pres.pop().expect("a critic has layers"))
+        let (_, pres) = self.forward_keep(&z, zd.as_deref(), n)?;
+        read(pres.last().expect("a critic has layers"), <[f32]>::to_vec)
     }
 
     /// The forward pass after the first layers, by hand: every layer's
-    /// input (`[c, n, in]` tensors, after the ReLU) and pre-activation.
+    /// input (`[c, n, in]`, after the ReLU) and pre-activation.
     fn forward_keep(
         &self,
         z: &[f32],
         zd: Option<&[f32]>,
         n: usize,
-    ) -> CResult<(Vec<Tensor>, Vec<Vec<f32>>)> {
+    ) -> CResult<(Vec<Tensor>, Vec<Tensor>)> {
         let (c, h) = (self.first.c, self.first.h);
         let hd = match (&self.demand, zd) {
             (Some(dl), Some(_)) => dl.h,
@@ -832,7 +840,7 @@ impl SCritic {
         for (i, l) in self.rest.iter().enumerate() {
             let p = l.forward_plain(&inputs[i], false)?;
             if i + 1 < self.rest.len() {
-                let a: Vec<f32> = p.iter().map(|v| v.max(0.0)).collect();
+                let a: Vec<f32> = read(&p, |p| p.iter().map(|v| v.max(0.0)).collect())?;
                 inputs.push(Tensor::from_vec(a, (c, n, l.n_out), &Device::Cpu)?);
             }
             pres.push(p);
@@ -852,50 +860,59 @@ impl SCritic {
         zd: Option<&[f32]>,
         y: &[f32],
         n: usize,
-    ) -> CResult<(f32, Vec<f32>, Option<Vec<f32>>, Vec<(Vec<f32>, Vec<f32>)>)> {
+    ) -> CResult<(f32, Vec<f32>, Option<Vec<f32>>, Vec<(Tensor, Vec<f32>)>)> {
         let (c, h) = (self.first.c, self.first.h);
         let (inputs, pres) = self.forward_keep(z, zd, n)?;
         let q = pres.last().expect("a critic has layers");
         let mut loss = 0.0f32;
-        let mut g: Vec<f32> = q
-            .iter()
-            .zip(y)
-            .map(|(q, y)| {
-                let e = q - y;
-                loss += e * e;
-                2.0 * e / n as f32
-            })
-            .collect();
+        let g: Vec<f32> = read(q, |q| {
+            q.iter()
+                .zip(y)
+                .map(|(q, y)| {
+                    let e = q - y;
+                    loss += e * e;
+                    2.0 * e / n as f32
+                })
+                .collect()
+        })?;
         let loss = loss / n as f32;
+        // The gradient stays a tensor from layer to layer: the matmuls'
+        // outputs are masked in place, never copied out and back.
+        let mut g = Tensor::from_vec(g, q.shape(), &Device::Cpu)?;
         let mut out = Vec::with_capacity(self.rest.len());
-        let mut g0 = Vec::new();
+        let mut g0 = None;
         for i in (0..self.rest.len()).rev() {
             let l = &self.rest[i];
             let no = l.n_out;
-            let gt = Tensor::from_slice(&g, (c, n, no), &Device::Cpu)?;
-            let gw = read(&inputs[i].transpose(1, 2)?.matmul(&gt)?, <[f32]>::to_vec)?;
+            let gw = inputs[i].transpose(1, 2)?.matmul(&g)?;
             let mut gb = vec![0.0f32; c * no];
-            for (gbk, gk) in gb.chunks_exact_mut(no).zip(g.chunks_exact(n * no)) {
-                for row in gk.chunks_exact(no) {
-                    for (s, v) in gbk.iter_mut().zip(row) {
-                        *s += v;
+            read(&g, |g| {
+                for (gbk, gk) in gb.chunks_exact_mut(no).zip(g.chunks_exact(n * no)) {
+                    for row in gk.chunks_exact(no) {
+                        for (s, v) in gbk.iter_mut().zip(row) {
+                            *s += v;
+                        }
                     }
                 }
-            }
+            })?;
             out.push((gw, gb));
-            let gin = gt.matmul(&l.w.as_tensor().detach().transpose(1, 2)?)?;
-            let mut gin = read(&gin, <[f32]>::to_vec)?;
+            let gin = g.matmul(&l.w.as_tensor().detach().transpose(1, 2)?)?;
             if i > 0 {
-                for (gv, &p) in gin.iter_mut().zip(&pres[i - 1]) {
-                    *gv = if p <= 0.0 { 0.0 } else { *gv };
-                }
+                read(&pres[i - 1], |pre| {
+                    write_t(&gin, |gin| {
+                        for (gv, &p) in gin.iter_mut().zip(pre) {
+                            *gv = if p <= 0.0 { 0.0 } else { *gv };
+                        }
+                    })
+                })??;
                 g = gin;
             } else {
-                g0 = gin;
+                g0 = Some(gin);
             }
         }
         out.reverse();
-        let w0 = g0.len() / (c * n);
+        let g0 = g0.expect("a critic has layers");
+        let (_, _, w0) = g0.dims3()?;
         let hd = w0 - h;
         let mut gz = vec![0.0f32; c * n * h];
         let mut gzd = zd.map(|_| vec![0.0f32; c * n * hd]);
@@ -905,20 +922,22 @@ impl SCritic {
                 *o = if p > 0.0 { g } else { 0.0 };
             }
         };
-        for (i, row) in g0.chunks_exact(w0).enumerate() {
-            relu_back(
-                &mut gz[i * h..(i + 1) * h],
-                &z[i * h..(i + 1) * h],
-                &row[..h],
-            );
-            if let (Some(gzd), Some(zd)) = (gzd.as_mut(), zd) {
+        read(&g0, |g0| {
+            for (i, row) in g0.chunks_exact(w0).enumerate() {
                 relu_back(
-                    &mut gzd[i * hd..(i + 1) * hd],
-                    &zd[i * hd..(i + 1) * hd],
-                    &row[h..],
+                    &mut gz[i * h..(i + 1) * h],
+                    &z[i * h..(i + 1) * h],
+                    &row[..h],
                 );
+                if let (Some(gzd), Some(zd)) = (gzd.as_mut(), zd) {
+                    relu_back(
+                        &mut gzd[i * hd..(i + 1) * hd],
+                        &zd[i * hd..(i + 1) * hd],
+                        &row[h..],
+                    );
+                }
             }
-        }
+        })?;
         Ok((loss, gz, gzd, out))
     }
 
@@ -971,16 +990,50 @@ pub(crate) fn soft_update(
     tau: f64,
 ) -> CResult<()> {
     let tau = tau as f32;
+    let kernel = soft_kernel();
     for ((_, o), (_, t)) in online.iter().zip(target) {
-        read(o.as_tensor(), |ov| {
-            write(t, |tv| {
-                for (x, y) in tv.iter_mut().zip(ov) {
-                    *x = tau * y + (1.0 - tau) * *x;
-                }
-            })
-        })??;
+        read(o.as_tensor(), |ov| write(t, |tv| kernel(tv, ov, tau)))??;
     }
     Ok(())
+}
+
+type SoftKernel = fn(&mut [f32], &[f32], f32);
+
+/// `t <- tau * o + (1 - tau) * t` element by element for this CPU (the same
+/// two products and one sum per element at any vector width: no fused
+/// multiply-add).
+fn soft_kernel() -> SoftKernel {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU has AVX-512F (checked just above).
+            return |t, o, tau| unsafe { soft_avx512(t, o, tau) };
+        }
+        if std::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2 (checked just above).
+            return |t, o, tau| unsafe { soft_avx2(t, o, tau) };
+        }
+    }
+    soft_plain
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn soft_avx512(t: &mut [f32], o: &[f32], tau: f32) {
+    soft_plain(t, o, tau)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn soft_avx2(t: &mut [f32], o: &[f32], tau: f32) {
+    soft_plain(t, o, tau)
+}
+
+#[inline(always)]
+fn soft_plain(t: &mut [f32], o: &[f32], tau: f32) {
+    for (x, y) in t.iter_mut().zip(o) {
+        *x = tau * y + (1.0 - tau) * *x;
+    }
 }
 
 /// `target <- online`, pairwise.
@@ -1084,25 +1137,12 @@ impl Adam {
                 }
             }
         };
-        // Each agent's run of a parameter: `(agent, start, end)`, in order.
-        let runs = |seg: Seg, len: usize| -> Vec<(usize, usize, usize)> {
-            match seg {
-                Seg::Blocks => {
-                    let l = len / c;
-                    (0..c).map(|k| (k, k * l, (k + 1) * l)).collect()
-                }
-                Seg::Cols(h) => (0..len / (c * h))
-                    .flat_map(|row| {
-                        (0..c).map(move |k| (k, row * c * h + k * h, row * c * h + (k + 1) * h))
-                    })
-                    .collect(),
-            }
-        };
         let mut sq = vec![0.0f64; c];
+        let mut local = vec![0.0f64; c];
         for (i, g) in grads.iter().enumerate() {
             let (var, seg) = &self.vars[i];
             let len = var.elem_count();
-            let mut local = vec![0.0f64; c];
+            local.iter_mut().for_each(|l| *l = 0.0);
             let mut bad = false;
             with(g, &mut |s| {
                 if let Some(s) = s {
@@ -1110,12 +1150,7 @@ impl Adam {
                         bad = true;
                         return;
                     }
-                    for (k, a, b) in runs(*seg, len) {
-                        local[k] += s[a..b]
-                            .iter()
-                            .map(|&x| (x as f64) * (x as f64))
-                            .sum::<f64>();
-                    }
+                    add_sq_norms(*seg, s, &mut local);
                 }
             })?;
             if bad {
@@ -1136,32 +1171,43 @@ impl Adam {
                 }
             })
             .collect();
+        // Every agent's gradient scaled alike (one agent, or no clipping):
+        // a parameter is then one run, whatever its segments (the update
+        // is element by element).
+        let uniform = scale.iter().all(|s| s.to_bits() == scale[0].to_bits());
         self.t += 1;
         let bc1 = 1.0 - BETA1.powi(self.t.min(i32::MAX as u64) as i32);
         let bc2 = 1.0 - BETA2.powi(self.t.min(i32::MAX as u64) as i32);
         let lr = self.lr as f32;
-        let k = AdamConsts { bc1, bc2, lr };
-        let update = |w: &mut [f32], m: &mut [f32], v: &mut [f32], g: Option<&[f32]>, sc: f32| {
-            adam_kernel(&k, w, m, v, g, sc)
+        // `lr * (m / bc1) / (sqrt(v / bc2) + eps)` with the bias corrections
+        // folded into two constants (as PyTorch's Adam does): one square root
+        // and one division per element.
+        let k = AdamConsts {
+            step: lr / bc1,
+            inv_sqrt_bc2: 1.0 / bc2.sqrt(),
         };
+        let kernel = adam_kernel();
         for (i, g) in grads.iter().enumerate() {
-            let (var, seg) = self.vars[i].clone();
+            let (var, seg) = &self.vars[i];
             let len = var.elem_count();
             let off = self.offs[i];
             let (m, v) = (&mut self.m[off..off + len], &mut self.v[off..off + len]);
-            let rs = runs(seg, len);
             let mut res = Ok(());
             with(g, &mut |s| {
-                res = write(&var, |w| {
-                    for &(k, a, b) in &rs {
-                        update(
+                res = write(var, |w| {
+                    if uniform {
+                        return kernel(&k, w, m, v, s, scale[0]);
+                    }
+                    for_runs(*seg, c, len, |ag, a, b| {
+                        kernel(
+                            &k,
                             &mut w[a..b],
                             &mut m[a..b],
                             &mut v[a..b],
                             s.map(|s| &s[a..b]),
-                            scale[k],
-                        );
-                    }
+                            scale[ag],
+                        )
+                    });
                 });
             })?;
             res?;
@@ -1170,37 +1216,114 @@ impl Adam {
     }
 }
 
-struct AdamConsts {
-    bc1: f32,
-    bc2: f32,
-    lr: f32,
+/// `f(agent, start, end)` on each agent's run of a parameter of `len`
+/// elements, in order.
+fn for_runs(seg: Seg, c: usize, len: usize, mut f: impl FnMut(usize, usize, usize)) {
+    match seg {
+        Seg::Blocks => {
+            let l = len / c;
+            for k in 0..c {
+                f(k, k * l, (k + 1) * l)
+            }
+        }
+        Seg::Cols(h) => {
+            for row in 0..len / (c * h) {
+                for k in 0..c {
+                    f(k, row * c * h + k * h, row * c * h + (k + 1) * h)
+                }
+            }
+        }
+    }
 }
 
-/// The Adam update of one run of parameters; `g = None` is a zero gradient.
-/// The arithmetic is the per-tensor Adam's, element for element (no fused
-/// multiply-add), so results are the same whatever the vector width.
-fn adam_kernel(
-    k: &AdamConsts,
-    w: &mut [f32],
-    m: &mut [f32],
-    v: &mut [f32],
-    g: Option<&[f32]>,
-    sc: f32,
-) {
+/// The sum of the squares (in `f64`) of a run, element by element in order.
+#[inline(always)]
+fn sq_sum(s: &[f32]) -> f64 {
+    s.iter().map(|&x| (x as f64) * (x as f64)).sum::<f64>()
+}
+
+/// Adds to `local[k]` the sum of the squares of agent `k`'s runs of the
+/// gradient `s`, each run summed in order from zero and the runs added in
+/// order (the per-agent optimizers' sums, bit for bit). Each run's sum is
+/// one chain of dependent additions, so runs are summed several at once
+/// (independent chains side by side) where there are several: the
+/// agents' blocks together, and the columns' runs eight at a time.
+fn add_sq_norms(seg: Seg, s: &[f32], local: &mut [f64]) {
+    let c = local.len();
+    match seg {
+        Seg::Blocks => {
+            let l = s.len() / c;
+            if c == 1 {
+                local[0] += sq_sum(s);
+                return;
+            }
+            let mut k0 = 0;
+            while k0 < c {
+                let w = (c - k0).min(4);
+                let mut acc = [0.0f64; 4];
+                for j in 0..l {
+                    for (q, a) in acc.iter_mut().enumerate().take(w) {
+                        let x = s[(k0 + q) * l + j] as f64;
+                        *a += x * x;
+                    }
+                }
+                for (q, a) in acc.iter().enumerate().take(w) {
+                    local[k0 + q] += a;
+                }
+                k0 += w;
+            }
+        }
+        Seg::Cols(h) => {
+            const W: usize = 8;
+            let runs = s.len() / h;
+            let mut q = 0;
+            while q + W <= runs {
+                let blk = &s[q * h..(q + W) * h];
+                let mut acc = [0.0f64; W];
+                for j in 0..h {
+                    for (l, a) in acc.iter_mut().enumerate() {
+                        let x = blk[l * h + j] as f64;
+                        *a += x * x;
+                    }
+                }
+                for (l, a) in acc.iter().enumerate() {
+                    local[(q + l) % c] += a;
+                }
+                q += W;
+            }
+            for q in q..runs {
+                local[q % c] += sq_sum(&s[q * h..(q + 1) * h]);
+            }
+        }
+    }
+}
+
+struct AdamConsts {
+    /// `lr / bc1`.
+    step: f32,
+    /// `1 / sqrt(bc2)`.
+    inv_sqrt_bc2: f32,
+}
+
+type AdamKernel = fn(&AdamConsts, &mut [f32], &mut [f32], &mut [f32], Option<&[f32]>, f32);
+
+/// The Adam update of one run of parameters (`g = None` is a zero
+/// gradient) for this CPU, chosen once a step. The arithmetic is the
+/// per-tensor Adam's, element for element (no fused multiply-add), so
+/// results are the same whatever the vector width.
+fn adam_kernel() -> AdamKernel {
     #[cfg(target_arch = "x86_64")]
     {
         if std::is_x86_feature_detected!("avx512f") {
             // SAFETY: the CPU has AVX-512F (checked just above).
-            unsafe { adam_avx512(k, w, m, v, g, sc) };
-            return;
+            return |k, w, m, v, g, sc| unsafe { adam_avx512(k, w, m, v, g, sc) };
         }
         if std::is_x86_feature_detected!("avx2") {
             // SAFETY: the CPU has AVX2 (checked just above).
-            unsafe { adam_avx2(k, w, m, v, g, sc) };
-            return;
+            return |k, w, m, v, g, sc| unsafe { adam_avx2(k, w, m, v, g, sc) };
         }
     }
-    adam_plain(k, w, m, v, g, sc)
+    adam_plain
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -1238,11 +1361,7 @@ fn adam_plain(
     g: Option<&[f32]>,
     sc: f32,
 ) {
-    // `lr * (m / bc1) / (sqrt(v / bc2) + eps)` with the bias corrections
-    // folded into two constants (as PyTorch's Adam does): one square root
-    // and one division per element.
-    let step = k.lr / k.bc1;
-    let inv_sqrt_bc2 = 1.0 / k.bc2.sqrt();
+    let (step, inv_sqrt_bc2) = (k.step, k.inv_sqrt_bc2);
     // Moments below the smallest normal f32 are set to zero: a moment of a
     // parameter whose gradient stays zero decays (by 0.9 a step for `m`)
     // through the subnormal range, and arithmetic on subnormals costs the
