@@ -34,6 +34,23 @@ fn small() -> HyperParams {
     }
 }
 
+/// An empty folder of this process's own under the system's temporary
+/// one, `fmsched-{name}-{pid}` (whatever an earlier run left there is
+/// removed).
+fn fresh_dir(name: &str) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!("fmsched-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+/// The two trainers' policies are the same tensors, byte for byte.
+fn assert_same_policy(a: &Trainer, b: &Trainer) {
+    let (_, a) = a.policy().unwrap();
+    let (_, b) = b.policy().unwrap();
+    assert!(a.len() == b.len() && a.iter().zip(&b).all(|(x, y)| x.data == y.data));
+}
+
 /// Every algorithm, and modified MADDPG with one critic for every robot,
 /// with one actor for every robot, and with both:
 /// `(algo, shared_critic, share_actors)`.
@@ -419,8 +436,7 @@ fn a_checkpoint_with_one_stack_of_agents_is_refused_with_the_reason() {
     let old = with_tensors_renamed(&bytes, |name| {
         (!name.starts_with("stack.g1.")).then(|| name.replace("stack.g0.", "stack."))
     });
-    let dir = std::env::temp_dir().join(format!("fmsched-ckpt-groups-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = fresh_dir("ckpt-groups");
     let file = dir.join("checkpoint.safetensors");
     write_atomic(&file, &old).unwrap();
     let e = t.restore(&file).expect_err("refused").to_string();
@@ -598,9 +614,7 @@ fn a_save_finishes_the_checkpoint_beside_the_next_episode() {
         select_every: 0,
         ..small()
     };
-    let dir = std::env::temp_dir().join(format!("fmsched-async-save-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = fresh_dir("async-save");
     let mut t = Trainer::new(&line, Algo::Dqn, ObsLayout::Extended, &h, 1).unwrap();
     let file = dir.join("checkpoint.safetensors");
     for episode in 1..=2 {
@@ -644,9 +658,7 @@ fn a_checkpoint_with_the_rings_inside_resumes_and_saves_them_as_segments() {
         select_every: 0,
         ..small()
     };
-    let dir = std::env::temp_dir().join(format!("fmsched-rings-inside-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = fresh_dir("rings-inside");
     let file = dir.join("checkpoint.safetensors");
     let mut straight =
         Trainer::new(&line, Algo::ModifiedMaddpg, ObsLayout::Extended, &h, 4).unwrap();
@@ -682,9 +694,7 @@ fn a_checkpoint_with_the_rings_inside_resumes_and_saves_them_as_segments() {
         let row = t.play_episode().unwrap();
         t.curve.push(row);
     }
-    let (_, a) = straight.policy().unwrap();
-    let (_, b) = new.policy().unwrap();
-    assert!(a.iter().zip(&b).all(|(x, y)| x.data == y.data) && a.len() == b.len());
+    assert_same_policy(&straight, &new);
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
@@ -712,9 +722,7 @@ fn a_checkpoint_of_untagged_segments_resumes_and_keeps_their_names() {
         select_every: 0,
         ..small()
     };
-    let dir = std::env::temp_dir().join(format!("fmsched-untagged-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = fresh_dir("untagged");
     let file = dir.join("checkpoint.safetensors");
     let on_disk = || {
         let mut names: Vec<String> = std::fs::read_dir(dir.join(super::segments::DIR))
@@ -783,9 +791,7 @@ fn a_checkpoint_of_untagged_segments_resumes_and_keeps_their_names() {
     assert!(after.iter().all(|n| untagged(n)), "{after:?}");
     assert!(after.iter().any(|n| !before.contains(n)), "{after:?}");
     assert_eq!(after, named());
-    let (_, a) = straight.policy().unwrap();
-    let (_, b) = resumed.policy().unwrap();
-    assert!(a.iter().zip(&b).all(|(x, y)| x.data == y.data) && a.len() == b.len());
+    assert_same_policy(&straight, &resumed);
     // And that checkpoint, now with `segment_tag: null`, resumes too.
     let mut again = new();
     again.restore(&file).unwrap();
