@@ -238,7 +238,54 @@ where
     P: Policy,
     F: Fn() -> Result<P> + Sync,
 {
-    run_inner(line, make, episodes, seed, threads, 0, &|| {}, Some(poll)).map(|(m, _)| m)
+    run_polled_rechecked(line, make, episodes, seed, threads, poll, POLL_RECHECK)
+}
+
+/// How long the calling thread of a polled run sleeps before it looks
+/// again without being woken. Every worker wakes it after each episode and
+/// when it ends, so this is a safety net, never the pace of the run.
+const POLL_RECHECK: std::time::Duration = std::time::Duration::from_millis(100);
+
+fn run_polled_rechecked<P, F>(
+    line: &Arc<Line>,
+    make: F,
+    episodes: usize,
+    seed: u64,
+    threads: usize,
+    poll: &mut dyn FnMut(usize) -> bool,
+    recheck: std::time::Duration,
+) -> Result<Vec<EpisodeMetrics>>
+where
+    P: Policy,
+    F: Fn() -> Result<P> + Sync,
+{
+    run_inner(
+        line,
+        make,
+        episodes,
+        seed,
+        threads,
+        0,
+        &|| {},
+        Some((poll, recheck)),
+    )
+    .map(|(m, _)| m)
+}
+
+/// Counts a worker as ended and wakes the calling thread when dropped, so
+/// also when the worker unwinds: the caller waits on this count, not on
+/// the threads' handles, which read "finished" only a little after the
+/// worker's last wake (a caller that looked in between slept through it).
+struct Ended<'a> {
+    count: &'a AtomicUsize,
+    caller: &'a std::thread::Thread,
+}
+
+impl Drop for Ended<'_> {
+    fn drop(&mut self) {
+        self.count.fetch_add(1, Ordering::Release);
+        self.caller.unpark();
+    }
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -250,7 +297,7 @@ fn run_inner<P, F>(
     threads: usize,
     event_budget: u64,
     progress: &(dyn Fn() + Sync),
-    poll: Option<&mut dyn FnMut(usize) -> bool>,
+    poll: Option<(&mut dyn FnMut(usize) -> bool, std::time::Duration)>,
 ) -> Result<(Vec<EpisodeMetrics>, RunTimes)>
 where
     P: Policy,
@@ -263,12 +310,17 @@ where
     let failed = std::sync::atomic::AtomicBool::new(false);
     let finished = AtomicUsize::new(0);
     let cancelled = std::sync::atomic::AtomicBool::new(false);
+    let ended = AtomicUsize::new(0);
     let caller = std::thread::current();
     type Mine = (Vec<(usize, EpisodeMetrics)>, RunTimes);
     let results: Vec<std::thread::Result<Result<Mine>>> = std::thread::scope(|s| {
         let handles: Vec<_> = (0..threads)
             .map(|_| {
                 s.spawn(|| -> Result<Mine> {
+                    let _ended = Ended {
+                        count: &ended,
+                        caller: &caller,
+                    };
                     let run = || -> Result<Mine> {
                         let mut policy = make()?;
                         let mut sim = Sim::new(line.clone(), seed);
@@ -301,15 +353,16 @@ where
                     if r.is_err() {
                         failed.store(true, Ordering::Relaxed);
                     }
-                    caller.unpark();
                     r
                 })
             })
             .collect();
-        if let Some(poll) = poll {
+        if let Some((poll, recheck)) = poll {
             let mut seen = 0;
             loop {
-                let all_ended = handles.iter().all(|h| h.is_finished());
+                // Read before the count of episodes, so the last ones are
+                // polled before the loop ends.
+                let all_ended = ended.load(Ordering::Acquire) == threads;
                 let done = finished.load(Ordering::Acquire);
                 if done > seen {
                     seen = done;
@@ -321,7 +374,7 @@ where
                 if all_ended {
                     break;
                 }
-                std::thread::park_timeout(std::time::Duration::from_millis(100));
+                std::thread::park_timeout(recheck);
             }
         }
         handles.into_iter().map(|h| h.join()).collect()
@@ -842,5 +895,44 @@ mod tests {
             &|| {},
         );
         assert!(r.is_err());
+    }
+
+    /// A polled run ends when its workers end: the calling thread is woken
+    /// by the last of them, never left asleep until its recheck. (It used
+    /// to wait on the threads' handles, which read "finished" a moment
+    /// after the worker's last wake: a look in between slept through the
+    /// wake, most validations of a training run took 100 ms longer.) The
+    /// recheck here is ten seconds, so a run that sleeps through its end
+    /// takes that long where a run of four short shifts takes milliseconds.
+    #[test]
+    fn a_polled_run_ends_when_its_workers_end() {
+        let line = case_study();
+        let recheck = std::time::Duration::from_secs(10);
+        for threads in [1, 2, 3] {
+            for _ in 0..10 {
+                let mut polled = Vec::new();
+                let started = std::time::Instant::now();
+                let ms = run_polled_rechecked(
+                    &line,
+                    || Ok(Rule::new(RuleKind::FcfsBacklog)),
+                    4,
+                    5,
+                    threads,
+                    &mut |done| {
+                        polled.push(done);
+                        true
+                    },
+                    recheck,
+                )
+                .unwrap();
+                assert!(
+                    started.elapsed() < recheck,
+                    "{threads} threads: the caller slept through the end of the run"
+                );
+                assert_eq!(ms.len(), 4);
+                assert_eq!(polled.last(), Some(&4), "the last episodes are polled");
+                assert!(polled.windows(2).all(|w| w[0] < w[1]), "{polled:?}");
+            }
+        }
     }
 }
