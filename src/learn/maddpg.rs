@@ -23,8 +23,9 @@
 //! The agents are split into at most [`GROUPS`] groups of consecutive
 //! robots, each with its own stacks, optimizers and stream of Gumbel noise
 //! (seeded from the update's stream in group order), and the groups of an
-//! update run on a pool of two threads of the learner's own when the
-//! machine has more than one core, in turn otherwise. The split depends on
+//! update run on two threads, the caller's and a helper of the learner's
+//! own ([`Pair`]), when the machine has more than one core, in turn
+//! otherwise. The split depends on
 //! the number of robots only, never on the machine: a run gives the same
 //! bytes on one core or two.
 //!
@@ -49,6 +50,7 @@ use super::nets::{
     draw_critic, draw_mlp, gumbel_one, hard_update, soft_update, Adam, CResult, CriticDraw, Draw,
     Grad, SCritic, SLin, SMlp,
 };
+use super::pair::Pair;
 use super::replay::Batch;
 use candle_core::{Device, Tensor, Var};
 use rand::{Rng, SeedableRng};
@@ -78,25 +80,22 @@ fn cores() -> usize {
     *CORES.get_or_init(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
 }
 
-/// The threads a learner's groups run on: a pool of its own, dropped with
-/// the learner (nothing outlives a run, and concurrent runs do not share
-/// threads); `None` on one core or when no thread can start.
-fn group_pool() -> Option<rayon::ThreadPool> {
+/// The threads a learner's groups run on: the caller's and a helper of its
+/// own, dropped with the learner (nothing outlives a run, and concurrent
+/// runs do not share threads); `None` on one core or when no thread can
+/// start.
+fn group_pool() -> Option<Pair> {
     if cores() < 2 {
         return None;
     }
-    rayon::ThreadPoolBuilder::new()
-        .num_threads(GROUPS)
-        .thread_name(|i| format!("fmsched-agents-{i}"))
-        .build()
-        .ok()
+    Pair::new("fmsched-agents")
 }
 
 /// `f` on every group (at most two), on `pool`'s threads if given;
 /// results in group order.
 fn each_group<R: Send>(
     groups: &mut [Group],
-    pool: Option<&rayon::ThreadPool>,
+    pool: Option<&Pair>,
     f: impl Fn(&mut Group) -> CResult<R> + Sync,
 ) -> CResult<Vec<R>> {
     debug_assert!(groups.len() <= 2, "GROUPS is 2");
@@ -114,7 +113,7 @@ fn each_group<R: Send>(
 /// if given.
 fn each_group2<P: Send + Sync, R: Send>(
     groups: &mut [Group],
-    pool: Option<&rayon::ThreadPool>,
+    pool: Option<&Pair>,
     first: impl Fn(&Group) -> CResult<P> + Sync,
     then: impl Fn(&mut Group, &[P]) -> CResult<R> + Sync,
 ) -> CResult<Vec<R>> {
@@ -132,7 +131,7 @@ type Grads = Vec<(Vec<f32>, Vec<f32>)>;
 /// stepped their own actors (`None`).
 fn step_shared_actor(
     groups: &mut [Group],
-    pool: Option<&rayon::ThreadPool>,
+    pool: Option<&Pair>,
     grads: impl Iterator<Item = Option<Grads>>,
     tau: f64,
 ) -> CResult<()> {
@@ -215,7 +214,7 @@ impl Critics {
         inp: &Inputs,
         next_acts: &[Vec<usize>],
         scale: f32,
-        pool: Option<&rayon::ThreadPool>,
+        pool: Option<&Pair>,
     ) -> CResult<f32> {
         let n = b.n;
         let c = self.net.first.c;
@@ -345,7 +344,7 @@ pub(crate) struct Maddpg {
     shared_critic: Option<Critics>,
     /// The threads the groups run on (none: in turn on the caller's); the
     /// results are the same either way.
-    pool: Option<rayon::ThreadPool>,
+    pool: Option<Pair>,
     /// The observation features every robot sees alike, and those that
     /// depend on the robot (see [`Maddpg::x`]).
     shared: Vec<usize>,
@@ -996,12 +995,7 @@ mod tests {
                 )
                 .unwrap();
                 if parallel {
-                    m.pool = Some(
-                        rayon::ThreadPoolBuilder::new()
-                            .num_threads(2)
-                            .build()
-                            .unwrap(),
-                    );
+                    m.pool = Some(Pair::new("fmsched-test-agents").unwrap());
                 } else {
                     m.pool = None;
                 }

@@ -15,6 +15,7 @@ mod dqn;
 mod hyper;
 mod maddpg;
 mod nets;
+mod pair;
 mod replay;
 mod segments;
 mod trainer;
