@@ -49,6 +49,141 @@ pub(crate) fn read<R>(t: &Tensor, f: impl FnOnce(&[f32]) -> R) -> CResult<R> {
     }
 }
 
+/// `a.matmul(b)`, bit for bit: the gemm call candle's CPU backend makes
+/// (same strides, same parallelism, same kernels), into an output that is
+/// not zeroed first, since gemm writes every element of it without reading
+/// (candle's zeroed output was ~5% of an update). Tensors autograd tracks,
+/// and shapes, types or strides the direct call does not take, go through
+/// candle's matmul, so the result is candle's in every case.
+pub(crate) fn mm(a: &Tensor, b: &Tensor) -> CResult<Tensor> {
+    if a.track_op() || b.track_op() {
+        return a.matmul(b);
+    }
+    let (ad, bd) = (a.dims(), b.dims());
+    let dim = ad.len();
+    if dim < 2 || bd.len() != dim {
+        return a.matmul(b);
+    }
+    let (m, k, n) = (ad[dim - 2], ad[dim - 1], bd[dim - 1]);
+    let batch: usize = ad[..dim - 2].iter().product();
+    if bd[dim - 2] != k
+        || bd[..dim - 2].iter().product::<usize>() != batch
+        || batch * m * n == 0
+        || k == 0
+    {
+        return a.matmul(b);
+    }
+    let out = {
+        let (sa, la) = a.storage_and_layout();
+        let (sb, lb) = b.storage_and_layout();
+        match (&*sa, &*sb) {
+            (Storage::Cpu(CpuStorage::F32(va)), Storage::Cpu(CpuStorage::F32(vb))) => {
+                gemm_into((batch, m, n, k), va, la, vb, lb)
+            }
+            _ => None,
+        }
+    };
+    match out {
+        Some(v) => {
+            let mut shape = ad[..dim - 2].to_vec();
+            shape.extend([m, n]);
+            Tensor::from_vec(v, shape, &Device::Cpu)
+        }
+        None => a.matmul(b),
+    }
+}
+
+/// The batch strides of candle's `MatMul::ab_skip`; `None` where candle
+/// refuses the layout.
+fn ab_skip(l: &Layout, rows: usize, cols: usize) -> Option<usize> {
+    let stride = l.stride();
+    let rank = stride.len();
+    match stride[..rank - 2] {
+        [s1, s] if s1 == s * l.dims()[1] => Some(s),
+        [_, s] if l.dims()[0] == 1 => Some(s),
+        [s, _] if l.dims()[1] == 1 => Some(s),
+        [s] => Some(s),
+        [] => Some(rows * cols),
+        _ => None,
+    }
+}
+
+/// candle 0.11's `MatMul::f` for f32 (`(b, m, n, k)` as it takes them),
+/// writing into a fresh uninitialised buffer; `None` where candle would
+/// refuse the layouts (the caller then lets candle say why).
+fn gemm_into(
+    (b, m, n, k): (usize, usize, usize, usize),
+    lhs: &[f32],
+    lhs_l: &Layout,
+    rhs: &[f32],
+    rhs_l: &Layout,
+) -> Option<Vec<f32>> {
+    let a_skip = ab_skip(lhs_l, m, k)?;
+    let b_skip = ab_skip(rhs_l, k, n)?;
+    let lhs = &lhs[lhs_l.start_offset()..];
+    let rhs = &rhs[rhs_l.start_offset()..];
+    let (ls, rs) = (lhs_l.stride(), rhs_l.stride());
+    let rank = ls.len();
+    let (lhs_cs, lhs_rs) = (ls[rank - 1] as isize, ls[rank - 2] as isize);
+    let (rhs_cs, rhs_rs) = (rs[rank - 1] as isize, rs[rank - 2] as isize);
+    // The last element each operand's gemm calls read lies inside its
+    // buffer (candle reads the same elements; this keeps it a check).
+    let last = |skip: usize, steps: usize, rs: isize, cs: isize, r: usize, c: usize| {
+        (steps - 1) * skip + (r - 1) * rs as usize + (c - 1) * cs as usize
+    };
+    let c_skip = m * n;
+    let num_threads = candle_core::utils::get_num_threads();
+    let parallelism = if num_threads > 1 {
+        gemm::Parallelism::Rayon(num_threads)
+    } else {
+        gemm::Parallelism::None
+    };
+    let (b, m) = if b_skip == 0 && a_skip == m * k {
+        (1, b * m)
+    } else {
+        (b, m)
+    };
+    if last(a_skip, b, lhs_rs, lhs_cs, m, k) >= lhs.len()
+        || last(b_skip, b, rhs_rs, rhs_cs, k, n) >= rhs.len()
+    {
+        return None;
+    }
+    let len = b * m * n;
+    let mut dst: Vec<f32> = Vec::with_capacity(len);
+    for step in 0..b {
+        // SAFETY: the operands' elements read are in bounds (checked above),
+        // and gemm writes the `m x n` row-major block at `step * c_skip`,
+        // inside the buffer's capacity, without reading it (`read_dst`
+        // false, alpha zero).
+        unsafe {
+            gemm::gemm(
+                m,
+                n,
+                k,
+                dst.as_mut_ptr().add(step * c_skip),
+                1,
+                n as isize,
+                false,
+                lhs.as_ptr().add(step * a_skip),
+                lhs_cs,
+                lhs_rs,
+                rhs.as_ptr().add(step * b_skip),
+                rhs_cs,
+                rhs_rs,
+                0.0,
+                1.0,
+                false,
+                false,
+                false,
+                parallelism,
+            );
+        }
+    }
+    // SAFETY: the calls above wrote all `len` elements.
+    unsafe { dst.set_len(len) };
+    Some(dst)
+}
+
 type WriteFn<'a> = &'a mut dyn FnMut(&mut [f32]);
 
 struct Write<'a>(RefCell<WriteFn<'a>>);
@@ -225,7 +360,7 @@ impl SLin {
     pub(crate) fn forward_plain(&self, h: &Tensor, relu: bool) -> CResult<Tensor> {
         let (_, n, _) = h.dims3()?;
         let no = self.n_out;
-        let y = h.matmul(&self.w.as_tensor().detach())?;
+        let y = mm(h, &self.w.as_tensor().detach())?;
         read(self.b.as_tensor(), |b| {
             write_t(&y, |out| {
                 for (i, row) in out.chunks_mut(no).enumerate() {
@@ -537,7 +672,7 @@ impl Wide {
     ) -> CResult<Vec<f32>> {
         let n = x.dim(0)?;
         let (c, h, ch) = (self.c, self.h, self.c * self.h);
-        let xw = x.matmul(&self.w.as_tensor().narrow(0, 0, self.n_cont)?)?;
+        let xw = mm(x, &self.w.as_tensor().detach().narrow(0, 0, self.n_cont)?)?;
         let mut out = vec![0.0f32; c * n * h];
         read(&xw, |xw| {
             read(self.b.as_tensor(), |b| {
@@ -618,7 +753,7 @@ impl Wide {
         }
         let n_in = self.n_cont + self.slots * self.a;
         let gt = Tensor::from_vec(g2, (n, ch), &Device::Cpu)?;
-        let gx = x.t()?.matmul(&gt)?;
+        let gx = mm(&x.t()?, &gt)?;
         // The dense rows' gradient, then the action rows'.
         let mut gw = read(&gx, |gx| {
             let mut gw = Vec::with_capacity(n_in * ch);
@@ -884,7 +1019,7 @@ impl SCritic {
         for i in (0..self.rest.len()).rev() {
             let l = &self.rest[i];
             let no = l.n_out;
-            let gw = inputs[i].transpose(1, 2)?.matmul(&g)?;
+            let gw = mm(&inputs[i].transpose(1, 2)?, &g)?;
             let mut gb = vec![0.0f32; c * no];
             read(&g, |g| {
                 for (gbk, gk) in gb.chunks_exact_mut(no).zip(g.chunks_exact(n * no)) {
@@ -896,7 +1031,7 @@ impl SCritic {
                 }
             })?;
             out.push((gw, gb));
-            let gin = g.matmul(&l.w.as_tensor().detach().transpose(1, 2)?)?;
+            let gin = mm(&g, &l.w.as_tensor().detach().transpose(1, 2)?)?;
             if i > 0 {
                 read(&pres[i - 1], |pre| {
                     write_t(&gin, |gin| {

@@ -16,7 +16,7 @@
 //!
 //! ReLU's derivative is 1 at 0, as candle's autograd takes it.
 
-use super::{read, write_t, CResult, SLin, SMlp};
+use super::{mm, read, write_t, CResult, SLin, SMlp};
 use candle_core::{Device, Tensor};
 
 /// What the actors' step needs besides the networks, for `c` agents and `n`
@@ -126,7 +126,7 @@ pub(crate) fn actor_loss_grads(
     let w0 = hh + hd;
     let mut z1 = vec![0.0f32; c * n * hh];
     let mut h0 = vec![0.0f32; c * n * w0];
-    read(&ak.matmul(&b.soft_rows)?, |own| {
+    read(&mm(&ak, &b.soft_rows)?, |own| {
         for (i, (z1r, h0r)) in z1
             .chunks_exact_mut(hh)
             .zip(h0.chunks_exact_mut(w0))
@@ -183,7 +183,7 @@ pub(crate) fn actor_loss_grads(
     let mut gt = Tensor::from_vec(g, (c, n, last.n_out), cpu)?;
     for i in (0..critic_rest.len()).rev() {
         let l = &critic_rest[i];
-        let gin = gt.matmul(&l.w.as_tensor().detach().transpose(1, 2)?)?;
+        let gin = mm(&gt, &l.w.as_tensor().detach().transpose(1, 2)?)?;
         if i > 0 {
             relu_back_t(&gin, &c_pres[i - 1])?;
         }
@@ -205,7 +205,7 @@ pub(crate) fn actor_loss_grads(
     let gzt = Tensor::from_vec(gz, (c, n, hh), cpu)?;
     // Through the softmax to the logits, then the policy terms' gradients.
     let mut gl = vec![0.0f32; c * n * a];
-    read(&gzt.matmul(&b.soft_rows.transpose(1, 2)?)?, |g_ak| {
+    read(&mm(&gzt, &b.soft_rows.transpose(1, 2)?)?, |g_ak| {
         for i in 0..c * n {
             let o = i * a;
             let dot: f32 = (0..a).map(|j| g_ak[o + j] * soft[o + j]).sum();
@@ -222,7 +222,7 @@ pub(crate) fn actor_loss_grads(
     for i in (0..actors.layers.len()).rev() {
         let l = &actors.layers[i];
         let no = l.n_out;
-        let gw = read(&inputs[i].transpose(1, 2)?.matmul(&gt)?, <[f32]>::to_vec)?;
+        let gw = read(&mm(&inputs[i].transpose(1, 2)?, &gt)?, <[f32]>::to_vec)?;
         let mut gb = vec![0.0f32; kc * no];
         read(&gt, |gv| {
             for (gbk, gk) in gb.chunks_exact_mut(no).zip(gv.chunks_exact(rows * no)) {
@@ -235,7 +235,7 @@ pub(crate) fn actor_loss_grads(
         })?;
         grads.push((gw, gb));
         if i > 0 {
-            let gin = gt.matmul(&l.w.as_tensor().detach().transpose(1, 2)?)?;
+            let gin = mm(&gt, &l.w.as_tensor().detach().transpose(1, 2)?)?;
             relu_back_t(&gin, &pres[i - 1])?;
             gt = gin;
         } else {

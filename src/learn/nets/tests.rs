@@ -450,3 +450,81 @@ fn adam_reduces_a_quadratic_and_soft_updates_move_targets() {
     hard_update(&on, &tg).unwrap();
     assert_eq!(values(&tg[1].1).unwrap(), values(&on[1].1).unwrap());
 }
+
+/// `mm` gives candle's `matmul` bit for bit on every layout the update
+/// hands it: plain and batched, transposed views, narrowed views (an
+/// offset into the buffer), a batch-invariant right side (the folded call),
+/// inner sizes across gemm's depth blocks; and goes through candle's matmul
+/// (keeping the gradient) for tensors autograd tracks.
+#[test]
+fn mm_is_candles_matmul_bit_for_bit() {
+    let mut rng = ChaCha8Rng::seed_from_u64(21);
+    let cpu = &Device::Cpu;
+    let bits = |t: &Tensor| read(t, |v| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>()).unwrap();
+    let same = |a: &Tensor, b: &Tensor, what: &str| {
+        let want = a.matmul(b).unwrap();
+        let got = mm(a, b).unwrap();
+        assert_eq!(got.dims(), want.dims(), "{what}: shape");
+        let want = want.contiguous().unwrap();
+        assert_eq!(bits(&got), bits(&want), "{what}");
+        assert!(
+            !got.track_op(),
+            "{what}: untracked inputs, untracked result"
+        );
+    };
+    for &(m, k, n) in &[
+        (1, 1, 1),
+        (128, 116, 192),
+        (128, 64, 64),
+        (7, 300, 13),
+        (128, 571, 192),
+        (3, 1500, 5),
+    ] {
+        let a = Tensor::from_vec(randv(m * k, &mut rng), (m, k), cpu).unwrap();
+        let b = Tensor::from_vec(randv(k * n, &mut rng), (k, n), cpu).unwrap();
+        same(&a, &b, &format!("{m}x{k} @ {k}x{n}"));
+        let at = Tensor::from_vec(randv(m * k, &mut rng), (k, m), cpu).unwrap();
+        same(&at.t().unwrap(), &b, "transposed lhs");
+        let bt = Tensor::from_vec(randv(k * n, &mut rng), (n, k), cpu).unwrap();
+        same(&a, &bt.t().unwrap(), "transposed rhs");
+        let wide = Tensor::from_vec(randv((k + 3) * n, &mut rng), (k + 3, n), cpu).unwrap();
+        same(
+            &a,
+            &wide.narrow(0, 2, k).unwrap(),
+            "narrowed rhs (an offset)",
+        );
+        for c in [1, 2, 3] {
+            let a3 = Tensor::from_vec(randv(c * m * k, &mut rng), (c, m, k), cpu).unwrap();
+            let b3 = Tensor::from_vec(randv(c * k * n, &mut rng), (c, k, n), cpu).unwrap();
+            same(&a3, &b3, &format!("batched {c}"));
+            same(
+                &a3,
+                &b3.transpose(1, 2)
+                    .unwrap()
+                    .contiguous()
+                    .unwrap()
+                    .transpose(1, 2)
+                    .unwrap(),
+                "batched, transposed rhs",
+            );
+            let at3 = Tensor::from_vec(randv(c * m * k, &mut rng), (c, k, m), cpu).unwrap();
+            same(
+                &at3.transpose(1, 2).unwrap(),
+                &b3,
+                "batched, transposed lhs",
+            );
+            same(
+                &a3,
+                &b.unsqueeze(0).unwrap().broadcast_as((c, k, n)).unwrap(),
+                "batch-invariant rhs",
+            );
+        }
+    }
+    // Tracked: candle's own matmul, whose gradient reaches the variable.
+    let w = Var::from_vec(randv(12, &mut rng), (3, 4), cpu).unwrap();
+    let x = Tensor::from_vec(randv(6, &mut rng), (2, 3), cpu).unwrap();
+    let y = mm(&x, w.as_tensor()).unwrap();
+    assert!(y.track_op());
+    let g = y.sum_all().unwrap().backward().unwrap();
+    assert!(g.get(w.as_tensor()).is_some());
+}
