@@ -184,6 +184,19 @@ fn gemm_into(
     Some(dst)
 }
 
+/// `x.exp()`, bit for bit, with the arguments whose exponential is +0 in
+/// f32 (below about -103.97; the masked actions' logits are far below)
+/// answered here: glibc's `expf` takes a slow underflow path for them
+/// (~1% of an update's samples, for a result of zero).
+#[inline]
+pub(crate) fn exp0(x: f32) -> f32 {
+    if x < -104.0 {
+        0.0
+    } else {
+        x.exp()
+    }
+}
+
 type WriteFn<'a> = &'a mut dyn FnMut(&mut [f32]);
 
 struct Write<'a>(RefCell<WriteFn<'a>>);

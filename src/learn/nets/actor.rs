@@ -16,7 +16,7 @@
 //!
 //! ReLU's derivative is 1 at 0, as candle's autograd takes it.
 
-use super::{mm, read, write_t, CResult, SLin, SMlp};
+use super::{exp0, mm, read, write_t, CResult, SLin, SMlp};
 use candle_core::{Device, Tensor};
 
 /// What the actors' step needs besides the networks, for `c` agents and `n`
@@ -106,7 +106,7 @@ pub(crate) fn actor_loss_grads(
             let mx = z[top];
             let mut sum = 0.0f32;
             for j in 0..a {
-                let e = (z[j] - mx).exp();
+                let e = exp0(z[j] - mx);
                 soft[o + j] = e;
                 sum += e;
             }
@@ -276,12 +276,12 @@ fn policy_terms_grad(
                 let o = (k * n + r) * a;
                 let zm: Vec<f32> = (0..a).map(|j| out[o + j] + mneg(k, r, j)).collect();
                 let mx = zm.iter().cloned().fold(f32::NEG_INFINITY, f32::max);
-                let sum: f32 = zm.iter().map(|v| (v - mx).exp()).sum();
+                let sum: f32 = zm.iter().map(|v| exp0(v - mx)).sum();
                 let lse = sum.ln() + mx;
                 let act = b.acts[k][r];
                 loss += (w * (lse - zm[act])) as f64;
                 for j in 0..a {
-                    let p = (zm[j] - mx).exp() / sum;
+                    let p = exp0(zm[j] - mx) / sum;
                     let hot = if j == act { 1.0 } else { 0.0 };
                     gl[o + j] += w * (p - hot);
                 }

@@ -528,3 +528,27 @@ fn mm_is_candles_matmul_bit_for_bit() {
     let g = y.sum_all().unwrap().backward().unwrap();
     assert!(g.get(w.as_tensor()).is_some());
 }
+
+/// `exp0` is `exp`, bit for bit, around and below the underflow to zero,
+/// at the infinities and on NaN.
+#[test]
+fn exp0_is_exp() {
+    // Every 97th f32 from -120 up to -0, then from +0 up to 5.
+    let negative = ((-0.0f32).to_bits()..=(-120.0f32).to_bits()).step_by(97);
+    let positive = (0..=5.0f32.to_bits()).step_by(97);
+    for x in negative.chain(positive).map(f32::from_bits) {
+        assert_eq!(exp0(x).to_bits(), x.exp().to_bits(), "{x}");
+    }
+    for x in [
+        f32::NEG_INFINITY,
+        -1e9,
+        -1e30,
+        f32::MIN,
+        -104.0,
+        -103.97,
+        f32::INFINITY,
+    ] {
+        assert_eq!(exp0(x).to_bits(), x.exp().to_bits(), "{x}");
+    }
+    assert!(exp0(f32::NAN).is_nan());
+}
