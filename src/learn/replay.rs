@@ -200,36 +200,35 @@ impl Replay {
 
     /// `n` records drawn uniformly (with replacement) from `rng`.
     pub(crate) fn sample(&self, n: usize, rng: &mut ChaCha8Rng) -> Batch {
+        let mut b = Batch::with_capacity(self.lay, n);
+        self.sample_into(n, rng, &mut b);
+        b
+    }
+
+    /// [`sample`](Replay::sample), appended to `b` (of this ring's layout).
+    pub(crate) fn sample_into(&self, n: usize, rng: &mut ChaCha8Rng, b: &mut Batch) {
         let m = self.sampleable();
         debug_assert!(m > 0);
         let oldest = if self.len == self.cap { self.pos } else { 0 };
         let idx: Vec<usize> = (0..n)
             .map(|_| (oldest + rng.random_range(0..m)) % self.cap)
             .collect();
-        self.gather(&idx)
+        self.gather_into(&idx, b);
     }
 
     /// The records at ring positions `idx` with their successors.
+    #[cfg(test)]
     pub(crate) fn gather(&self, idx: &[usize]) -> Batch {
+        let mut b = Batch::with_capacity(self.lay, idx.len());
+        self.gather_into(idx, &mut b);
+        b
+    }
+
+    /// [`gather`](Replay::gather), appended to `b` (of this ring's layout).
+    pub(crate) fn gather_into(&self, idx: &[usize], b: &mut Batch) {
         let l = self.lay;
         let st = l.stride();
-        let n = idx.len();
-        let mut b = Batch {
-            n,
-            s: Vec::with_capacity(n * l.s),
-            d: Vec::with_capacity(n * l.d),
-            obs: vec![Vec::with_capacity(n * l.o); l.k],
-            mask: vec![Vec::with_capacity(n * l.a); l.k],
-            act: vec![Vec::with_capacity(n); l.k],
-            demo: vec![Vec::with_capacity(n); l.k],
-            reward: Vec::with_capacity(n),
-            done: Vec::with_capacity(n),
-            discount: Vec::with_capacity(n),
-            next_s: Vec::with_capacity(n * l.s),
-            next_d: Vec::with_capacity(n * l.d),
-            next_obs: vec![Vec::with_capacity(n * l.o); l.k],
-            next_mask: vec![Vec::with_capacity(n * l.a); l.k],
-        };
+        b.n += idx.len();
         for &i in idx {
             let row = &self.data[i * st..(i + 1) * st];
             // The n-step return, stopping at the end of the shift.
@@ -264,36 +263,54 @@ impl Replay {
             b.done.push(ended as u8 as f32);
             b.discount.push(if ended { 0.0 } else { disc });
         }
-        b
     }
 }
 
 impl Batch {
-    /// Append `other`'s rows (same layout).
-    pub(crate) fn extend(&mut self, other: Batch) {
-        self.n += other.n;
-        self.s.extend(other.s);
-        self.d.extend(other.d);
-        self.reward.extend(other.reward);
-        self.done.extend(other.done);
-        self.discount.extend(other.discount);
-        self.next_s.extend(other.next_s);
-        self.next_d.extend(other.next_d);
-        let per_robot = [
-            (&mut self.obs, other.obs),
-            (&mut self.mask, other.mask),
-            (&mut self.demo, other.demo),
-            (&mut self.next_obs, other.next_obs),
-            (&mut self.next_mask, other.next_mask),
-        ];
-        for (mine, theirs) in per_robot {
-            for (m, t) in mine.iter_mut().zip(theirs) {
-                m.extend(t);
-            }
+    /// An empty batch with room for `n` rows of layout `l`.
+    pub(crate) fn with_capacity(l: Layout, n: usize) -> Batch {
+        Batch {
+            n: 0,
+            s: Vec::with_capacity(n * l.s),
+            d: Vec::with_capacity(n * l.d),
+            obs: vec![Vec::with_capacity(n * l.o); l.k],
+            mask: vec![Vec::with_capacity(n * l.a); l.k],
+            act: vec![Vec::with_capacity(n); l.k],
+            demo: vec![Vec::with_capacity(n); l.k],
+            reward: Vec::with_capacity(n),
+            done: Vec::with_capacity(n),
+            discount: Vec::with_capacity(n),
+            next_s: Vec::with_capacity(n * l.s),
+            next_d: Vec::with_capacity(n * l.d),
+            next_obs: vec![Vec::with_capacity(n * l.o); l.k],
+            next_mask: vec![Vec::with_capacity(n * l.a); l.k],
         }
-        for (m, t) in self.act.iter_mut().zip(other.act) {
-            m.extend(t);
+    }
+
+    /// No rows, the room kept.
+    pub(crate) fn clear(&mut self) {
+        self.n = 0;
+        for v in [
+            &mut self.s,
+            &mut self.d,
+            &mut self.reward,
+            &mut self.done,
+            &mut self.discount,
+            &mut self.next_s,
+            &mut self.next_d,
+        ] {
+            v.clear();
         }
+        for per_robot in [
+            &mut self.obs,
+            &mut self.mask,
+            &mut self.demo,
+            &mut self.next_obs,
+            &mut self.next_mask,
+        ] {
+            per_robot.iter_mut().for_each(Vec::clear);
+        }
+        self.act.iter_mut().for_each(Vec::clear);
     }
 }
 
@@ -381,13 +398,33 @@ mod tests {
         assert_eq!(copy.len, 2);
         assert_eq!(copy.gather(&[0]).reward, vec![7.0]);
         // Position 4 holds record 4; positions 0 and 1 records 5 and 6.
-        let mut two = r.gather(&[4]);
-        two.extend(r.gather(&[0, 1]));
-        assert_eq!(two.n, 3);
-        assert_eq!(two.reward, vec![4.0, 5.0, 6.0]);
-        assert_eq!(two.demo[0], vec![1.0, 0.0, 0.0]);
-        assert_eq!(two.act[1], vec![3, 3, 3]);
-        assert_eq!(two.obs[1].len(), 3 * 3);
-        assert_eq!(two.next_s[2 * 2], 7.0);
+        // Appended to a batch, as a minibatch takes the demonstrations
+        // after the replay's rows: each field the rows of the gathers one
+        // after the other; a cleared batch starts again.
+        let parts = [r.gather(&[4]), copy.gather(&[0]), r.gather(&[0, 1])];
+        let mut all = r.gather(&[2]);
+        all.clear();
+        assert_eq!((all.n, all.reward.len(), all.obs[1].len()), (0, 0, 0));
+        r.gather_into(&[4], &mut all);
+        copy.gather_into(&[0], &mut all);
+        r.gather_into(&[0, 1], &mut all);
+        assert_eq!(all.n, 4);
+        assert_eq!(all.reward, vec![4.0, 7.0, 5.0, 6.0]);
+        type Field<'a> = &'a dyn Fn(&Batch) -> Vec<f32>;
+        let cat = |f: Field| parts.iter().flat_map(f).collect::<Vec<f32>>();
+        let fields: [Field; 9] = [
+            &|b| b.s.clone(),
+            &|b| b.d.clone(),
+            &|b| b.discount.clone(),
+            &|b| b.done.clone(),
+            &|b| b.next_s.clone(),
+            &|b| b.obs[1].clone(),
+            &|b| b.next_mask[0].clone(),
+            &|b| b.demo[0].clone(),
+            &|b| b.act[1].iter().map(|&a| a as f32).collect(),
+        ];
+        for (i, f) in fields.iter().enumerate() {
+            assert_eq!(f(&all), cat(f), "field {i}");
+        }
     }
 }

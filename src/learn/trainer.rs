@@ -85,6 +85,8 @@ pub(crate) struct Trainer {
     rng_explore: ChaCha8Rng,
     rng_sample: ChaCha8Rng,
     rng_update: ChaCha8Rng,
+    /// The minibatch of each update, its room kept from one to the next.
+    batch: super::replay::Batch,
     /// Episodes done.
     pub(crate) episode: usize,
     pub(crate) updates: u64,
@@ -559,6 +561,7 @@ impl Trainer {
             rng_explore: stream(seed, STREAM_EXPLORE),
             rng_sample: stream(seed, STREAM_SAMPLE),
             rng_update: stream(seed, STREAM_UPDATE),
+            batch: super::replay::Batch::with_capacity(lay, h.batch),
             episode: 0,
             updates: 0,
             epochs: 0,
@@ -680,10 +683,11 @@ impl Trainer {
             && self.epochs.is_multiple_of(self.h.update_every as u64)
         {
             let started = Instant::now();
-            let batch = self.sample_batch();
-            self.learner
-                .update(&batch, &mut self.rng_update)
-                .map_err(ce)?;
+            let mut batch = std::mem::take(&mut self.batch);
+            self.sample_batch(&mut batch);
+            let updated = self.learner.update(&batch, &mut self.rng_update);
+            self.batch = batch;
+            updated.map_err(ce)?;
             self.updates += 1;
             self.phases.update_s += started.elapsed().as_secs_f64();
         }
@@ -818,19 +822,18 @@ impl Trainer {
 
     /// A minibatch: `demo_frac` of it from the demonstrations (while there
     /// are any), the rest from the replay.
-    fn sample_batch(&mut self) -> super::replay::Batch {
+    fn sample_batch(&mut self, b: &mut super::replay::Batch) {
         let n_demo = if self.demos.sampleable() > 0 {
             ((self.h.batch as f64 * self.h.demo_frac).round() as usize).min(self.h.batch - 1)
         } else {
             0
         };
-        let mut b = self
-            .replay
-            .sample(self.h.batch - n_demo, &mut self.rng_sample);
+        b.clear();
+        self.replay
+            .sample_into(self.h.batch - n_demo, &mut self.rng_sample, b);
         if n_demo > 0 {
-            b.extend(self.demos.sample(n_demo, &mut self.rng_sample));
+            self.demos.sample_into(n_demo, &mut self.rng_sample, b);
         }
-        b
     }
 
     /// Mean satisfaction of the current greedy policy (through the policy
