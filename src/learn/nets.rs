@@ -149,7 +149,14 @@ fn gemm_into(
         return None;
     }
     let len = b * m * n;
-    let mut dst: Vec<f32> = Vec::with_capacity(len);
+    // gemm's matrix-vector paths (an output of one row or one column) take
+    // the output as a `&mut [f32]`, which must then hold initialised
+    // values; every other path writes through the pointer only.
+    let mut dst: Vec<f32> = if m == 1 || n == 1 {
+        vec![0.0; len]
+    } else {
+        Vec::with_capacity(len)
+    };
     for step in 0..b {
         // SAFETY: the operands' elements read are in bounds (checked above),
         // and gemm writes the `m x n` row-major block at `step * c_skip`,
@@ -181,6 +188,7 @@ fn gemm_into(
     }
     // SAFETY: the calls above wrote all `len` elements.
     unsafe { dst.set_len(len) };
+    debug_assert_eq!(dst.len(), len);
     Some(dst)
 }
 
