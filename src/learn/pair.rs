@@ -13,7 +13,8 @@
 //! [`Pair::join`] returns both results in order and re-raises a panic of
 //! either half once both have ended (a half's borrows stay valid until
 //! then). A join made while another runs (from the other thread, or from
-//! inside a half) runs its halves in turn on its own thread.
+//! inside a half) runs its halves in turn on its own thread (`b` not at
+//! all when `a` panics there).
 
 use std::any::Any;
 use std::cell::UnsafeCell;

@@ -441,6 +441,28 @@ impl DemoJob {
     }
 }
 
+/// The minibatch of an update, into `b` (cleared first): `demo_frac` of it
+/// from the demonstrations (while there are any), the rest from the replay,
+/// the replay's rows first.
+fn fill_batch(
+    replay: &Replay,
+    demos: &Replay,
+    h: &HyperParams,
+    rng: &mut ChaCha8Rng,
+    b: &mut super::replay::Batch,
+) {
+    let n_demo = if demos.sampleable() > 0 {
+        ((h.batch as f64 * h.demo_frac).round() as usize).min(h.batch - 1)
+    } else {
+        0
+    };
+    b.clear();
+    replay.sample_into(h.batch - n_demo, rng, b);
+    if n_demo > 0 {
+        demos.sample_into(n_demo, rng, b);
+    }
+}
+
 /// The replay layout of a learning problem of sizes `dims`.
 fn replay_layout(dims: Dims) -> Layout {
     Layout {
@@ -683,11 +705,16 @@ impl Trainer {
             && self.epochs.is_multiple_of(self.h.update_every as u64)
         {
             let started = Instant::now();
-            let mut batch = std::mem::take(&mut self.batch);
-            self.sample_batch(&mut batch);
-            let updated = self.learner.update(&batch, &mut self.rng_update);
-            self.batch = batch;
-            updated.map_err(ce)?;
+            fill_batch(
+                &self.replay,
+                &self.demos,
+                &self.h,
+                &mut self.rng_sample,
+                &mut self.batch,
+            );
+            self.learner
+                .update(&self.batch, &mut self.rng_update)
+                .map_err(ce)?;
             self.updates += 1;
             self.phases.update_s += started.elapsed().as_secs_f64();
         }
@@ -818,22 +845,6 @@ impl Trainer {
     /// The best validation so far: (episode, mean satisfaction).
     pub(crate) fn selected(&self) -> Option<(usize, f64)> {
         self.best.as_ref().map(|(score, e, _)| (*e, *score))
-    }
-
-    /// A minibatch: `demo_frac` of it from the demonstrations (while there
-    /// are any), the rest from the replay.
-    fn sample_batch(&mut self, b: &mut super::replay::Batch) {
-        let n_demo = if self.demos.sampleable() > 0 {
-            ((self.h.batch as f64 * self.h.demo_frac).round() as usize).min(self.h.batch - 1)
-        } else {
-            0
-        };
-        b.clear();
-        self.replay
-            .sample_into(self.h.batch - n_demo, &mut self.rng_sample, b);
-        if n_demo > 0 {
-            self.demos.sample_into(n_demo, &mut self.rng_sample, b);
-        }
     }
 
     /// Mean satisfaction of the current greedy policy (through the policy
