@@ -238,27 +238,6 @@ where
     P: Policy,
     F: Fn() -> Result<P> + Sync,
 {
-    run_polled_rechecked(line, make, episodes, seed, threads, poll, POLL_RECHECK)
-}
-
-/// How long the calling thread of a polled run sleeps before it looks
-/// again without being woken. Every worker wakes it after each episode and
-/// when it ends, so this is a safety net, never the pace of the run.
-const POLL_RECHECK: std::time::Duration = std::time::Duration::from_millis(100);
-
-fn run_polled_rechecked<P, F>(
-    line: &Arc<Line>,
-    make: F,
-    episodes: usize,
-    seed: u64,
-    threads: usize,
-    poll: &mut dyn FnMut(usize) -> bool,
-    recheck: std::time::Duration,
-) -> Result<Vec<EpisodeMetrics>>
-where
-    P: Policy,
-    F: Fn() -> Result<P> + Sync,
-{
     run_inner(
         line,
         make,
@@ -267,10 +246,15 @@ where
         threads,
         0,
         &|| {},
-        Some((poll, recheck)),
+        Some((poll, POLL_RECHECK)),
     )
     .map(|(m, _)| m)
 }
+
+/// How long the calling thread of a polled run sleeps before it looks
+/// again without being woken. Every worker wakes it after each episode and
+/// when it ends, so this is a safety net, never the pace of the run.
+const POLL_RECHECK: std::time::Duration = std::time::Duration::from_millis(100);
 
 /// Counts a worker as ended and wakes the calling thread when dropped, so
 /// also when the worker unwinds: the caller waits on this count, not on
@@ -912,17 +896,21 @@ mod tests {
             for _ in 0..10 {
                 let mut polled = Vec::new();
                 let started = std::time::Instant::now();
-                let ms = run_polled_rechecked(
+                let (ms, _) = run_inner(
                     &line,
                     || Ok(Rule::new(RuleKind::FcfsBacklog)),
                     4,
                     5,
                     threads,
-                    &mut |done| {
-                        polled.push(done);
-                        true
-                    },
-                    recheck,
+                    0,
+                    &|| {},
+                    Some((
+                        &mut |done| {
+                            polled.push(done);
+                            true
+                        },
+                        recheck,
+                    )),
                 )
                 .unwrap();
                 assert!(
