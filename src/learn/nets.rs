@@ -56,13 +56,38 @@ pub(crate) fn read<R>(t: &Tensor, f: impl FnOnce(&[f32]) -> R) -> CResult<R> {
 /// and shapes, types or strides the direct call does not take, go through
 /// candle's matmul, so the result is candle's in every case.
 pub(crate) fn mm(a: &Tensor, b: &Tensor) -> CResult<Tensor> {
+    match mm_direct(a, b, 0) {
+        Some((v, shape)) => Tensor::from_vec(v, shape, &Device::Cpu),
+        None => a.matmul(b),
+    }
+}
+
+/// [`mm`]'s product, row-major, as a `Vec` with room for `reserve` more
+/// values after it: a product read once into a longer buffer (a weight
+/// gradient and the rows that follow it) is then not copied out of a
+/// tensor.
+pub(crate) fn mm_vec(a: &Tensor, b: &Tensor, reserve: usize) -> CResult<Vec<f32>> {
+    match mm_direct(a, b, reserve) {
+        Some((v, _)) => Ok(v),
+        None => {
+            let t = a.matmul(b)?;
+            let mut v = Vec::with_capacity(t.elem_count() + reserve);
+            read(&t, |p| v.extend_from_slice(p))?;
+            Ok(v)
+        }
+    }
+}
+
+/// The direct gemm call of [`mm`] and the product's shape; `None` where
+/// candle's matmul must answer (tracked tensors, other types or layouts).
+fn mm_direct(a: &Tensor, b: &Tensor, reserve: usize) -> Option<(Vec<f32>, Vec<usize>)> {
     if a.track_op() || b.track_op() {
-        return a.matmul(b);
+        return None;
     }
     let (ad, bd) = (a.dims(), b.dims());
     let dim = ad.len();
     if dim < 2 || bd.len() != dim {
-        return a.matmul(b);
+        return None;
     }
     let (m, k, n) = (ad[dim - 2], ad[dim - 1], bd[dim - 1]);
     let batch: usize = ad[..dim - 2].iter().product();
@@ -71,26 +96,21 @@ pub(crate) fn mm(a: &Tensor, b: &Tensor) -> CResult<Tensor> {
         || batch * m * n == 0
         || k == 0
     {
-        return a.matmul(b);
+        return None;
     }
     let out = {
         let (sa, la) = a.storage_and_layout();
         let (sb, lb) = b.storage_and_layout();
         match (&*sa, &*sb) {
             (Storage::Cpu(CpuStorage::F32(va)), Storage::Cpu(CpuStorage::F32(vb))) => {
-                gemm_into((batch, m, n, k), va, la, vb, lb)
+                gemm_into((batch, m, n, k), va, la, vb, lb, reserve)
             }
             _ => None,
         }
-    };
-    match out {
-        Some(v) => {
-            let mut shape = ad[..dim - 2].to_vec();
-            shape.extend([m, n]);
-            Tensor::from_vec(v, shape, &Device::Cpu)
-        }
-        None => a.matmul(b),
-    }
+    }?;
+    let mut shape = ad[..dim - 2].to_vec();
+    shape.extend([m, n]);
+    Some((out, shape))
 }
 
 /// The batch strides of candle's `MatMul::ab_skip`; `None` where candle
@@ -117,6 +137,7 @@ fn gemm_into(
     lhs_l: &Layout,
     rhs: &[f32],
     rhs_l: &Layout,
+    reserve: usize,
 ) -> Option<Vec<f32>> {
     let a_skip = ab_skip(lhs_l, m, k)?;
     let b_skip = ab_skip(rhs_l, k, n)?;
@@ -152,11 +173,10 @@ fn gemm_into(
     // gemm's matrix-vector paths (an output of one row or one column) take
     // the output as a `&mut [f32]`, which must then hold initialised
     // values; every other path writes through the pointer only.
-    let mut dst: Vec<f32> = if m == 1 || n == 1 {
-        vec![0.0; len]
-    } else {
-        Vec::with_capacity(len)
-    };
+    let mut dst: Vec<f32> = Vec::with_capacity(len + reserve);
+    if m == 1 || n == 1 {
+        dst.resize(len, 0.0);
+    }
     for step in 0..b {
         // SAFETY: the operands' elements read are in bounds (checked above),
         // and gemm writes the `m x n` row-major block at `step * c_skip`,
@@ -741,11 +761,11 @@ impl Wide {
     ) -> CResult<(Vec<f32>, Vec<f32>)> {
         let n = x.dim(0)?;
         let (c, h, ch) = (self.c, self.h, self.c * self.h);
-        let mut g2 = vec![0.0f32; n * ch];
-        for k in 0..c {
-            for r in 0..n {
-                g2[r * ch + k * h..r * ch + (k + 1) * h]
-                    .copy_from_slice(&gz[(k * n + r) * h..(k * n + r + 1) * h]);
+        // `gz` with rows and critics swapped: `[n, c * h]`.
+        let mut g2 = Vec::with_capacity(n * ch);
+        for r in 0..n {
+            for k in 0..c {
+                g2.extend_from_slice(&gz[(k * n + r) * h..(k * n + r + 1) * h]);
             }
         }
         // The bias's and the action rows' gradients (by index) first, so
@@ -774,13 +794,8 @@ impl Wide {
         }
         let n_in = self.n_cont + self.slots * self.a;
         let gt = Tensor::from_vec(g2, (n, ch), &Device::Cpu)?;
-        let gx = mm(&x.t()?, &gt)?;
         // The dense rows' gradient, then the action rows'.
-        let mut gw = read(&gx, |gx| {
-            let mut gw = Vec::with_capacity(n_in * ch);
-            gw.extend_from_slice(gx);
-            gw
-        })?;
+        let mut gw = mm_vec(&x.t()?, &gt, (n_in - self.n_cont) * ch)?;
         gw.extend_from_slice(&ga);
         Ok((gw, gb))
     }

@@ -16,7 +16,7 @@
 //!
 //! ReLU's derivative is 1 at 0, as candle's autograd takes it.
 
-use super::{exp0, mm, read, write_t, CResult, SLin, SMlp};
+use super::{exp0, mm, mm_vec, read, write_t, CResult, SLin, SMlp};
 use candle_core::{Device, Tensor};
 
 /// What the actors' step needs besides the networks, for `c` agents and `n`
@@ -222,7 +222,7 @@ pub(crate) fn actor_loss_grads(
     for i in (0..actors.layers.len()).rev() {
         let l = &actors.layers[i];
         let no = l.n_out;
-        let gw = read(&mm(&inputs[i].transpose(1, 2)?, &gt)?, <[f32]>::to_vec)?;
+        let gw = mm_vec(&inputs[i].transpose(1, 2)?, &gt, 0)?;
         let mut gb = vec![0.0f32; kc * no];
         read(&gt, |gv| {
             for (gbk, gk) in gb.chunks_exact_mut(no).zip(gv.chunks_exact(rows * no)) {

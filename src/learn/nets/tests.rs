@@ -471,6 +471,11 @@ fn mm_is_candles_matmul_bit_for_bit() {
             !got.track_op(),
             "{what}: untracked inputs, untracked result"
         );
+        // The same product as a `Vec`, with the room asked for after it.
+        let v = mm_vec(a, b, 5).unwrap();
+        let v_bits: Vec<u32> = v.iter().map(|x| x.to_bits()).collect();
+        assert_eq!(v_bits, bits(&want), "{what}: mm_vec");
+        assert!(v.capacity() >= v.len() + 5, "{what}: mm_vec's reserve");
     };
     for &(m, k, n) in &[
         (1, 1, 1),
@@ -529,6 +534,19 @@ fn mm_is_candles_matmul_bit_for_bit() {
     assert!(y.track_op());
     let g = y.sum_all().unwrap().backward().unwrap();
     assert!(g.get(w.as_tensor()).is_some());
+    // `mm_vec` on tracked inputs: candle's product, read out with its
+    // reserve.
+    let v = mm_vec(&x, w.as_tensor(), 3).unwrap();
+    let want: Vec<u32> = y
+        .flatten_all()
+        .unwrap()
+        .to_vec1::<f32>()
+        .unwrap()
+        .iter()
+        .map(|x| x.to_bits())
+        .collect();
+    assert_eq!(v.iter().map(|x| x.to_bits()).collect::<Vec<_>>(), want);
+    assert!(v.capacity() >= v.len() + 3);
 }
 
 /// `exp0` is `exp`, bit for bit, around and below the underflow to zero,
