@@ -260,13 +260,20 @@ const POLL_RECHECK: std::time::Duration = std::time::Duration::from_millis(100);
 /// also when the worker unwinds: the caller waits on this count, not on
 /// the threads' handles, which read "finished" only a little after the
 /// worker's last wake (a caller that looked in between slept through it).
+/// A worker that unwinds also raises `failed`, as one that returns an
+/// error does, so that the others stop taking episodes: the panic is
+/// passed on once they end.
 struct Ended<'a> {
     count: &'a AtomicUsize,
     caller: &'a std::thread::Thread,
+    failed: &'a std::sync::atomic::AtomicBool,
 }
 
 impl Drop for Ended<'_> {
     fn drop(&mut self) {
+        if std::thread::panicking() {
+            self.failed.store(true, Ordering::Relaxed);
+        }
         self.count.fetch_add(1, Ordering::Release);
         self.caller.unpark();
     }
@@ -304,6 +311,7 @@ where
                     let _ended = Ended {
                         count: &ended,
                         caller: &caller,
+                        failed: &failed,
                     };
                     let run = || -> Result<Mine> {
                         let mut policy = make()?;
@@ -922,5 +930,55 @@ mod tests {
                 assert!(polled.windows(2).all(|w| w[0] < w[1]), "{polled:?}");
             }
         }
+    }
+
+    /// A rule that panics when it starts the shift `at`, counting the
+    /// shifts it starts; it takes 5 ms to start any other, so that the
+    /// panic hook's time (a backtrace, when `RUST_BACKTRACE` asks for one)
+    /// is a few shifts, not the whole run.
+    #[derive(Clone)]
+    struct PanicsAt {
+        rule: Rule,
+        at: u64,
+        started: Arc<AtomicUsize>,
+    }
+
+    impl Policy for PanicsAt {
+        fn name(&self) -> String {
+            "panics-at".into()
+        }
+        fn reset(&mut self, seed: u64) {
+            self.started.fetch_add(1, Ordering::Relaxed);
+            assert_ne!(seed, self.at, "a policy bug, on purpose");
+            std::thread::sleep(std::time::Duration::from_millis(5));
+            self.rule.reset(seed);
+        }
+        fn decide(&mut self, sim: &Sim, robot: usize, mask: &[bool]) -> usize {
+            self.rule.decide(sim, robot, mask)
+        }
+    }
+
+    /// A worker whose policy panics stops the others as an error does:
+    /// they end after the episode they are in, and the panic reaches the
+    /// caller. Before, they played every remaining episode first.
+    #[test]
+    fn a_panicking_worker_stops_the_others() {
+        let line = case_study();
+        let (episodes, seed) = (400, 9);
+        // Without the stop the other worker starts all 399 others (2 s).
+        let started = Arc::new(AtomicUsize::new(0));
+        let make = || {
+            Ok(PanicsAt {
+                rule: Rule::new(RuleKind::FcfsBacklog),
+                at: seed,
+                started: started.clone(),
+            })
+        };
+        let run = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            run_inner(&line, make, episodes, seed, 2, 0, &|| {}, None)
+        }));
+        assert!(run.is_err(), "the panic is passed on");
+        let n = started.load(Ordering::Relaxed);
+        assert!(n < episodes / 2, "{n} of {episodes} shifts started");
     }
 }
