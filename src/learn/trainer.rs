@@ -1153,10 +1153,11 @@ impl Trainer {
     /// go into new segment files under `dir/replay` ([`super::segments`]),
     /// which the checkpoint names. Their flush to the disk and renames into
     /// place, then the checkpoint's, then the removal of the segments it no
-    /// longer names, go on on a thread of their own beside the next
-    /// episode; [`wait_saved`](Trainer::wait_saved) waits for them, as the
-    /// next save and the end of a run do. A run stopped before they are
-    /// done resumes from the checkpoint before, to the same result.
+    /// longer names, then the drawing of `curve.png`, go on on a thread of
+    /// their own beside the next episode; [`wait_saved`](Trainer::wait_saved)
+    /// waits for them, as the next save and the end of a run do. A run
+    /// stopped before they are done resumes from the checkpoint before, to
+    /// the same result.
     pub(crate) fn save(&mut self, dir: &Path) -> Result<()> {
         let started = Instant::now();
         self.wait_saved()?;
@@ -1195,14 +1196,18 @@ impl Trainer {
         )?);
         drop(ts);
         // The segments first, then the checkpoint that names them; the
-        // files it no longer names go once it is in place.
+        // files it no longer names go once it is in place. Then the curve's
+        // picture, drawn there too (a few milliseconds of plotting a save,
+        // off the thread that trains).
         let run_dir = dir.to_path_buf();
+        let rows = self.curve.clone();
+        let title = format!("{} on {}", self.algo.name(), self.line.name);
         let finish = move |pending: Vec<crate::eval::Pending>| -> Result<()> {
             for p in pending {
                 p.finish()?;
             }
             segments::remove_unlisted(&run_dir, keep.iter().map(String::as_str));
-            Ok(())
+            curve::write_png(&run_dir.join("curve.png"), &rows, &title)
         };
         let (tx, rx) = std::sync::mpsc::channel::<Vec<crate::eval::Pending>>();
         let finish_there = finish.clone();
@@ -1221,8 +1226,6 @@ impl Trainer {
             // No thread to spare: finish them here.
             Err(_) => finish(pending)?,
         }
-        let title = format!("{} on {}", self.algo.name(), self.line.name);
-        curve::write_png(&dir.join("curve.png"), &self.curve, &title)?;
         if let Some(p) = last.and_then(|i| self.curve[i].phases.as_mut()) {
             p.save_s = Some(started.elapsed().as_secs_f64());
         }
