@@ -792,10 +792,9 @@ impl Wide {
                 }
             }
         }
-        let n_in = self.n_cont + self.slots * self.a;
         let gt = Tensor::from_vec(g2, (n, ch), &Device::Cpu)?;
         // The dense rows' gradient, then the action rows'.
-        let mut gw = mm_vec(&x.t()?, &gt, (n_in - self.n_cont) * ch)?;
+        let mut gw = mm_vec(&x.t()?, &gt, ga.len())?;
         gw.extend_from_slice(&ga);
         Ok((gw, gb))
     }
