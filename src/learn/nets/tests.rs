@@ -537,16 +537,9 @@ fn mm_is_candles_matmul_bit_for_bit() {
     // `mm_vec` on tracked inputs: candle's product, read out with its
     // reserve.
     let v = mm_vec(&x, w.as_tensor(), 3).unwrap();
-    let want: Vec<u32> = y
-        .flatten_all()
-        .unwrap()
-        .to_vec1::<f32>()
-        .unwrap()
-        .iter()
-        .map(|x| x.to_bits())
-        .collect();
-    assert_eq!(v.iter().map(|x| x.to_bits()).collect::<Vec<_>>(), want);
-    assert!(v.capacity() >= v.len() + 3);
+    let v_bits: Vec<u32> = v.iter().map(|x| x.to_bits()).collect();
+    assert_eq!(v_bits, bits(&y), "tracked: mm_vec");
+    assert!(v.capacity() >= v.len() + 3, "tracked: mm_vec's reserve");
 }
 
 /// `exp0` is `exp`, bit for bit, around and below the underflow to zero,
