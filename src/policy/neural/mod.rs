@@ -360,6 +360,11 @@ impl NeuralPolicy {
 
     /// Build the input from `state` into scratch and take the masked argmax;
     /// `mask` given, or computed from the state when `None`. Checked inputs.
+    ///
+    /// A robot with no task in its mask waits without an input or a forward
+    /// pass: the masked argmax's only candidate is then wait, whatever the
+    /// network says. On lines with more robots than work this is most
+    /// decisions (70% of the six-robot line's under `fcfs-backlog`).
     fn decide_checked(
         &self,
         line: &Line,
@@ -369,16 +374,23 @@ impl NeuralPolicy {
     ) -> usize {
         let meta = &self.inner.meta;
         let n_in = meta.mlp_input_len();
+        let wait = meta.n_actions - 1;
+        if mask.is_some_and(|m| !m[..wait].contains(&true)) {
+            return wait;
+        }
         let n_mask = if mask.is_some() { 0 } else { meta.n_actions };
         with_scratch(&self.inner, n_mask, |f, m, nz| {
-            self.build_input(line, state, robot, &mut f[..n_in]);
             let mask = match mask {
                 Some(given) => given,
                 None => {
                     env::action_mask(line, state, robot, m);
+                    if !m[..wait].contains(&true) {
+                        return wait;
+                    }
                     &*m
                 }
             };
+            self.build_input(line, state, robot, &mut f[..n_in]);
             masked_argmax(self.forward_in(robot, 0, f, nz), mask)
         })
     }
@@ -483,6 +495,54 @@ mod tests {
             "/examples/lines/paper-case-study.yaml"
         ))
         .expect("the case study loads")
+    }
+
+    /// Every decision is the masked argmax of the network's outputs on the
+    /// robot's input (`decide_input`, which always runs the network),
+    /// those of robots with no task, which wait without a forward pass,
+    /// included: through the simulator's mask (`Policy::decide`) and through
+    /// the mask of the plant state (`decide_plant`), on a whole shift of the
+    /// six-robot line, per-robot and joint actors.
+    #[test]
+    fn every_decision_is_the_masked_argmax_of_the_outputs() {
+        let line = Arc::new(
+            crate::config::load_line(concat!(
+                env!("CARGO_MANIFEST_DIR"),
+                "/examples/lines/ten-machines-six-robots.yaml"
+            ))
+            .expect("the line loads"),
+        );
+        let wait = line.n_actions() - 1;
+        for (actor, algo) in [(ActorKind::PerRobot, "maddpg"), (ActorKind::Joint, "ddpg")] {
+            let (m, t) = random_policy(&line, algo, actor, ObsLayout::Team, &[16], 5);
+            let mut p = NeuralPolicy::from_bytes(&policy_bytes(&m, &t).unwrap(), "mem").unwrap();
+            let mut sim = Sim::new(line.clone(), 3);
+            let mut mask = vec![false; line.n_actions()];
+            let mut input = vec![0.0; p.input_len()];
+            let (mut idle, mut tasked) = (0, 0);
+            while !sim.done() {
+                for k in 0..sim.pending().len() {
+                    let r = sim.pending()[k] as usize;
+                    sim.action_mask(r, &mut mask);
+                    p.build_input(&line, &sim.plant_state(), r, &mut input);
+                    let want = p.decide_input(r, &input, &mask).unwrap();
+                    assert_eq!(p.decide(&sim, r, &mask), want, "{algo}, robot {r}");
+                    let plant = p.decide_plant(&line, &sim.plant_state(), r).unwrap();
+                    assert_eq!(plant, want, "{algo}, robot {r}, plant state");
+                    if mask[..wait].contains(&true) {
+                        tasked += 1;
+                    } else {
+                        idle += 1;
+                    }
+                    sim.act(r, want).unwrap();
+                }
+                sim.advance();
+            }
+            assert!(
+                idle > 100 && tasked > 100,
+                "{algo}: {idle} without a task, {tasked} with"
+            );
+        }
     }
 
     #[test]
