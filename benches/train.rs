@@ -7,7 +7,8 @@
 //! the two in alternating rounds of one run). `modified-maddpg-shared-critic` is
 //! modified MADDPG with one critic for every robot
 //! (`HyperParams::shared_critic`), `-shared-actors` with one actor for every
-//! robot (`HyperParams::share_actors`), `-shared-both` with both.
+//! robot (`HyperParams::share_actors`), `-shared-both` with both; and the
+//! minibatch gather before each update (`replay_gather`).
 //! Run: `cargo bench --bench train`.
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
@@ -97,5 +98,33 @@ fn updates(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, updates);
+/// The minibatch gather an update starts with (`Replay::sample_into` of
+/// the replay's rows and the demonstrations'), from a replay ring filled to
+/// its default capacity (50,000 records: 395 MB on the six-robot line), as
+/// after the first 30-40 shifts of a run. The demonstrations' ring holds
+/// one episode.
+fn gathers(c: &mut Criterion) {
+    let h = HyperParams::default();
+    let mut g = c.benchmark_group("replay_gather");
+    g.throughput(Throughput::Elements(1));
+    for (name, file) in [
+        ("case-study", "paper-case-study.yaml"),
+        ("6robots", "ten-machines-six-robots.yaml"),
+    ] {
+        let line = line(file);
+        let mut b = None;
+        g.bench_function(name, |bench| {
+            let b = b.get_or_insert_with(|| {
+                let mut b = UpdateBench::new(&line, Algo::ModifiedMaddpg, ObsLayout::Team, &h)
+                    .expect("bench setup");
+                b.fill_replay();
+                b
+            });
+            bench.iter(|| b.gather())
+        });
+    }
+    g.finish();
+}
+
+criterion_group!(benches, updates, gathers);
 criterion_main!(benches);

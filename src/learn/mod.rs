@@ -363,6 +363,27 @@ impl UpdateBench {
             .map_err(|e| Error::Train(e.to_string()))
     }
 
+    /// Fill the replay ring to its capacity (`replay` records) with copies
+    /// of the episode's records, as a long run's ring is: the minibatch
+    /// gather then reads rows spread over all of it.
+    pub fn fill_replay(&mut self) {
+        let r = &mut self.t.replay;
+        let have = r.len;
+        let mut rec = Vec::new();
+        for i in have..r.cap {
+            rec.clear();
+            rec.extend_from_slice(r.record(i % have));
+            r.push_raw(&rec);
+        }
+    }
+
+    /// The minibatch gather alone, as the training loop makes it before
+    /// every update (into the batch it keeps between updates).
+    pub fn gather(&mut self) {
+        let t = &mut self.t;
+        trainer::fill_batch(&t.replay, &t.demos, &t.h, &mut self.rng, &mut t.batch);
+    }
+
     /// One gradient update on a freshly sampled minibatch.
     pub fn update(&mut self) -> Result<()> {
         let b = self.t.replay.sample(self.t.h.batch, &mut self.rng);

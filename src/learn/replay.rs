@@ -100,6 +100,9 @@ pub(crate) struct Replay {
     pub(crate) gamma: f32,
 }
 
+/// How much of a record and its successor [`Replay::prefetch`] asks for.
+const PREFETCH_FLOATS: usize = 256;
+
 impl Replay {
     /// A ring of `cap` records whose rows carry `n_step`-step returns
     /// discounted by `gamma`.
@@ -216,6 +219,33 @@ impl Replay {
         self.gather_into(&idx, b);
     }
 
+    /// Ask the CPU to load record `i` and its successor into the caches
+    /// (a hint only: it changes nothing that is read). The gather copies one
+    /// record while the next one's cache lines arrive, instead of waiting for
+    /// memory at every record of a ring far larger than the caches.
+    #[inline]
+    fn prefetch(&self, i: usize) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            use std::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
+            let st = self.lay.stride();
+            let p = self.data.as_ptr();
+            for r in [i, (i + 1) % self.cap] {
+                let from = r * st;
+                let to = ((r + 1) * st)
+                    .min(self.data.len())
+                    .min(from + PREFETCH_FLOATS);
+                for k in (from..to).step_by(16) {
+                    // SAFETY: `k` is inside `data` (a prefetch never faults
+                    // and reads nothing into the program anyway).
+                    unsafe { _mm_prefetch::<_MM_HINT_T0>(p.add(k).cast()) };
+                }
+            }
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        let _ = i;
+    }
+
     /// The records at ring positions `idx` with their successors.
     #[cfg(test)]
     pub(crate) fn gather(&self, idx: &[usize]) -> Batch {
@@ -229,7 +259,10 @@ impl Replay {
         let l = self.lay;
         let st = l.stride();
         b.n += idx.len();
-        for &i in idx {
+        for (t, &i) in idx.iter().enumerate() {
+            if let Some(&ahead) = idx.get(t + 1) {
+                self.prefetch(ahead);
+            }
             let row = &self.data[i * st..(i + 1) * st];
             // The n-step return, stopping at the end of the shift.
             let (mut ret, mut disc, mut ended, mut j) = (0.0f32, 1.0f32, false, i);

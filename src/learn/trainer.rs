@@ -86,7 +86,7 @@ pub(crate) struct Trainer {
     rng_sample: ChaCha8Rng,
     rng_update: ChaCha8Rng,
     /// The minibatch of each update, its room kept from one to the next.
-    batch: super::replay::Batch,
+    pub(crate) batch: super::replay::Batch,
     /// Episodes done.
     pub(crate) episode: usize,
     pub(crate) updates: u64,
@@ -444,7 +444,7 @@ impl DemoJob {
 /// The minibatch of an update, into `b` (cleared first): `demo_frac` of it
 /// from the demonstrations (while there are any), the rest from the replay,
 /// the replay's rows first.
-fn fill_batch(
+pub(crate) fn fill_batch(
     replay: &Replay,
     demos: &Replay,
     h: &HyperParams,
