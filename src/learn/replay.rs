@@ -219,10 +219,14 @@ impl Replay {
         self.gather_into(&idx, b);
     }
 
-    /// Ask the CPU to load record `i` and its successor into the caches
-    /// (a hint only: it changes nothing that is read). The gather copies one
-    /// record while the next one's cache lines arrive, instead of waiting for
-    /// memory at every record of a ring far larger than the caches.
+    /// Ask the CPU to load the first KiB ([`PREFETCH_FLOATS`]) of record
+    /// `i` and of its successor into the caches (a hint only: it changes
+    /// nothing that is read). The gather copies one record while the next
+    /// one's first lines arrive, instead of waiting for memory at every
+    /// record of a ring far larger than the caches; the CPU's own prefetch
+    /// streams the rest of a long record. Asking for all of a six-robot
+    /// record (2 x 7.9 KB) made its gather slower (489-492 us against
+    /// 394-427, criterion `replay_gather`).
     #[inline]
     fn prefetch(&self, i: usize) {
         #[cfg(target_arch = "x86_64")]
