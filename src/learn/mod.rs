@@ -369,6 +369,9 @@ impl UpdateBench {
     pub fn fill_replay(&mut self) {
         let r = &mut self.t.replay;
         let have = r.len;
+        if have == 0 {
+            return;
+        }
         let mut rec = Vec::new();
         for i in have..r.cap {
             rec.clear();

@@ -519,7 +519,7 @@ mod tests {
             let mut sim = Sim::new(line.clone(), 3);
             let mut mask = vec![false; line.n_actions()];
             let mut input = vec![0.0; p.input_len()];
-            let (mut idle, mut tasked) = (0, 0);
+            let (mut no_task, mut tasked) = (0, 0);
             while !sim.done() {
                 for k in 0..sim.pending().len() {
                     let r = sim.pending()[k] as usize;
@@ -532,15 +532,15 @@ mod tests {
                     if mask[..wait].contains(&true) {
                         tasked += 1;
                     } else {
-                        idle += 1;
+                        no_task += 1;
                     }
                     sim.act(r, want).unwrap();
                 }
                 sim.advance();
             }
             assert!(
-                idle > 100 && tasked > 100,
-                "{algo}: {idle} without a task, {tasked} with"
+                no_task > 100 && tasked > 100,
+                "{algo}: {no_task} without a task, {tasked} with"
             );
         }
     }
