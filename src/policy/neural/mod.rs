@@ -375,21 +375,18 @@ impl NeuralPolicy {
         let meta = &self.inner.meta;
         let n_in = meta.mlp_input_len();
         let wait = meta.n_actions - 1;
-        if mask.is_some_and(|m| !m[..wait].contains(&true)) {
-            return wait;
-        }
         let n_mask = if mask.is_some() { 0 } else { meta.n_actions };
         with_scratch(&self.inner, n_mask, |f, m, nz| {
             let mask = match mask {
                 Some(given) => given,
                 None => {
                     env::action_mask(line, state, robot, m);
-                    if !m[..wait].contains(&true) {
-                        return wait;
-                    }
                     &*m
                 }
             };
+            if !mask[..wait].contains(&true) {
+                return wait;
+            }
             self.build_input(line, state, robot, &mut f[..n_in]);
             masked_argmax(self.forward_in(robot, 0, f, nz), mask)
         })
