@@ -98,8 +98,9 @@ fn updates(c: &mut Criterion) {
     g.finish();
 }
 
-/// The minibatch gather an update starts with (`Replay::sample_into` of
-/// the replay's rows and the demonstrations'), from a replay ring filled to
+/// The minibatch gather an update starts with (`trainer::fill_batch`: the
+/// replay's rows and the demonstrations', half of them on each of the
+/// learner's two threads where it has them), from a replay ring filled to
 /// its default capacity (50,000 records: 395 MB on the six-robot line), as
 /// after the first 30-40 shifts of a run. The demonstrations' ring holds
 /// one episode.

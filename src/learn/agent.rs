@@ -1,6 +1,7 @@
 //! What every algorithm provides to the trainer, and helpers shared by them.
 
 use super::nets::{masked_argmax, one_hot_shaped, read, Adam, CResult, MASK_NEG};
+use super::pair::Pair;
 use super::replay::Batch;
 use candle_core::{Device, Tensor, Var};
 use rand_chacha::ChaCha8Rng;
@@ -80,6 +81,11 @@ pub(crate) trait Learner: Send {
     fn optimizers_mut(&mut self) -> Vec<&mut Adam>;
     /// Copy every online network into its target.
     fn sync_targets(&mut self) -> CResult<()>;
+    /// The threads its updates run on, if it has a pair of its own: the
+    /// minibatch gather before an update uses them too.
+    fn pool(&self) -> Option<&Pair> {
+        None
+    }
 }
 
 /// A `[n, w]` tensor from row-major data.

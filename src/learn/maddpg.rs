@@ -660,9 +660,16 @@ impl Maddpg {
         ))
     }
 
+    /// The critics' inputs of `b`'s states and of its next states, one on
+    /// each of the pool's threads if there is one.
     pub(crate) fn inputs(&self, b: &Batch) -> CResult<Inputs> {
-        let (x, d) = self.x(b.n, &b.s, &b.obs, &b.d)?;
-        let (nx, nd) = self.x(b.n, &b.next_s, &b.next_obs, &b.next_d)?;
+        let now = || self.x(b.n, &b.s, &b.obs, &b.d);
+        let next = || self.x(b.n, &b.next_s, &b.next_obs, &b.next_d);
+        let (now, next) = match self.pool.as_ref() {
+            Some(p) => p.join(now, next),
+            None => (now(), next()),
+        };
+        let ((x, d), (nx, nd)) = (now?, next?);
         Ok(Inputs { x, d, nx, nd })
     }
 
@@ -880,6 +887,10 @@ impl Learner for Maddpg {
             out.push(&mut c.opt);
         }
         out
+    }
+
+    fn pool(&self) -> Option<&Pair> {
+        self.pool.as_ref()
     }
 
     fn sync_targets(&mut self) -> CResult<()> {

@@ -384,7 +384,14 @@ impl UpdateBench {
     /// every update (into the batch it keeps between updates).
     pub fn gather(&mut self) {
         let t = &mut self.t;
-        trainer::fill_batch(&t.replay, &t.demos, &t.h, &mut self.rng, &mut t.batch);
+        trainer::fill_batch(
+            &t.replay,
+            &t.demos,
+            &t.h,
+            &mut self.rng,
+            &mut t.batch,
+            t.learner.pool(),
+        );
     }
 
     /// One gradient update on a freshly sampled minibatch.

@@ -52,7 +52,7 @@ impl Layout {
 }
 
 /// A sampled minibatch, field by field, row-major.
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone, Default, PartialEq)]
 pub(crate) struct Batch {
     pub(crate) n: usize,
     pub(crate) s: Vec<f32>,
@@ -210,13 +210,19 @@ impl Replay {
 
     /// [`sample`](Replay::sample), appended to `b` (of this ring's layout).
     pub(crate) fn sample_into(&self, n: usize, rng: &mut ChaCha8Rng, b: &mut Batch) {
+        let idx = self.draw(n, rng);
+        self.gather_into(&idx, b);
+    }
+
+    /// The ring positions of `n` records drawn uniformly (with replacement)
+    /// from `rng`, as [`sample`](Replay::sample) draws them.
+    pub(crate) fn draw(&self, n: usize, rng: &mut ChaCha8Rng) -> Vec<usize> {
         let m = self.sampleable();
         debug_assert!(m > 0);
         let oldest = if self.len == self.cap { self.pos } else { 0 };
-        let idx: Vec<usize> = (0..n)
+        (0..n)
             .map(|_| (oldest + rng.random_range(0..m)) % self.cap)
-            .collect();
-        self.gather_into(&idx, b);
+            .collect()
     }
 
     /// Ask the CPU to load the first KiB ([`PREFETCH_FLOATS`]) of record
@@ -260,9 +266,19 @@ impl Replay {
 
     /// [`gather`](Replay::gather), appended to `b` (of this ring's layout).
     pub(crate) fn gather_into(&self, idx: &[usize], b: &mut Batch) {
+        let n0 = b.n;
+        b.set_rows(n0 + idx.len(), self.lay);
+        let (_, new) = b.rows_mut(self.lay).split_at(n0);
+        self.write_rows(idx, new);
+    }
+
+    /// The records at ring positions `idx` with their successors, into the
+    /// rows of `out` (one row per position, in order).
+    pub(crate) fn write_rows(&self, idx: &[usize], mut out: RowsMut<'_>) {
         let l = self.lay;
         let st = l.stride();
-        b.n += idx.len();
+        assert_eq!(out.n, idx.len(), "one row of the batch per position");
+        let at = |t: usize, w: usize| t * w..(t + 1) * w;
         for (t, &i) in idx.iter().enumerate() {
             if let Some(&ahead) = idx.get(t + 1) {
                 self.prefetch(ahead);
@@ -281,25 +297,111 @@ impl Replay {
                 }
             }
             let next = &self.data[j * st..(j + 1) * st];
-            b.s.extend_from_slice(&row[..l.s]);
-            b.d.extend_from_slice(&row[l.off_d()..l.off_d() + l.d]);
-            b.next_s.extend_from_slice(&next[..l.s]);
-            b.next_d
-                .extend_from_slice(&next[l.off_d()..l.off_d() + l.d]);
+            out.s[at(t, l.s)].copy_from_slice(&row[..l.s]);
+            out.d[at(t, l.d)].copy_from_slice(&row[l.off_d()..l.off_d() + l.d]);
+            out.next_s[at(t, l.s)].copy_from_slice(&next[..l.s]);
+            out.next_d[at(t, l.d)].copy_from_slice(&next[l.off_d()..l.off_d() + l.d]);
             for k in 0..l.k {
                 let o = l.off_obs() + k * l.o;
-                b.obs[k].extend_from_slice(&row[o..o + l.o]);
-                b.next_obs[k].extend_from_slice(&next[o..o + l.o]);
+                out.obs[k][at(t, l.o)].copy_from_slice(&row[o..o + l.o]);
+                out.next_obs[k][at(t, l.o)].copy_from_slice(&next[o..o + l.o]);
                 let mo = l.off_mask() + k * l.a;
-                b.mask[k].extend_from_slice(&row[mo..mo + l.a]);
-                b.next_mask[k].extend_from_slice(&next[mo..mo + l.a]);
-                b.act[k].push(row[l.off_act() + k] as usize);
-                b.demo[k].push(row[l.off_demo() + k]);
+                out.mask[k][at(t, l.a)].copy_from_slice(&row[mo..mo + l.a]);
+                out.next_mask[k][at(t, l.a)].copy_from_slice(&next[mo..mo + l.a]);
+                out.act[k][t] = row[l.off_act() + k] as usize;
+                out.demo[k][t] = row[l.off_demo() + k];
             }
-            b.reward.push(ret);
-            b.done.push(ended as u8 as f32);
-            b.discount.push(if ended { 0.0 } else { disc });
+            out.reward[t] = ret;
+            out.done[t] = ended as u8 as f32;
+            out.discount[t] = if ended { 0.0 } else { disc };
         }
+    }
+}
+
+/// Rows of a [`Batch`] as mutable slices, field by field, for
+/// [`Replay::write_rows`]: [`split_at`](RowsMut::split_at) cuts them in
+/// two, so that two threads fill one batch, each its own rows.
+pub(crate) struct RowsMut<'a> {
+    lay: Layout,
+    /// Rows.
+    n: usize,
+    s: &'a mut [f32],
+    d: &'a mut [f32],
+    next_s: &'a mut [f32],
+    next_d: &'a mut [f32],
+    reward: &'a mut [f32],
+    done: &'a mut [f32],
+    discount: &'a mut [f32],
+    obs: Vec<&'a mut [f32]>,
+    next_obs: Vec<&'a mut [f32]>,
+    mask: Vec<&'a mut [f32]>,
+    next_mask: Vec<&'a mut [f32]>,
+    demo: Vec<&'a mut [f32]>,
+    act: Vec<&'a mut [usize]>,
+}
+
+impl<'a> RowsMut<'a> {
+    /// The first `r` rows and the rest.
+    pub(crate) fn split_at(self, r: usize) -> (RowsMut<'a>, RowsMut<'a>) {
+        assert!(r <= self.n, "a split inside the rows");
+        let l = self.lay;
+        // The slices move into the halves (a method call on `self.s` would
+        // borrow them from this function instead).
+        fn cut<T>(v: &mut [T], at: usize) -> (&mut [T], &mut [T]) {
+            v.split_at_mut(at)
+        }
+        fn cut_each<T>(vs: Vec<&mut [T]>, at: usize) -> (Vec<&mut [T]>, Vec<&mut [T]>) {
+            vs.into_iter().map(|v| v.split_at_mut(at)).unzip()
+        }
+        let (s0, s1) = cut(self.s, r * l.s);
+        let (d0, d1) = cut(self.d, r * l.d);
+        let (ns0, ns1) = cut(self.next_s, r * l.s);
+        let (nd0, nd1) = cut(self.next_d, r * l.d);
+        let (r0, r1) = cut(self.reward, r);
+        let (e0, e1) = cut(self.done, r);
+        let (g0, g1) = cut(self.discount, r);
+        let (o0, o1) = cut_each(self.obs, r * l.o);
+        let (no0, no1) = cut_each(self.next_obs, r * l.o);
+        let (m0, m1) = cut_each(self.mask, r * l.a);
+        let (nm0, nm1) = cut_each(self.next_mask, r * l.a);
+        let (f0, f1) = cut_each(self.demo, r);
+        let (a0, a1) = cut_each(self.act, r);
+        (
+            RowsMut {
+                lay: l,
+                n: r,
+                s: s0,
+                d: d0,
+                next_s: ns0,
+                next_d: nd0,
+                reward: r0,
+                done: e0,
+                discount: g0,
+                obs: o0,
+                next_obs: no0,
+                mask: m0,
+                next_mask: nm0,
+                demo: f0,
+                act: a0,
+            },
+            RowsMut {
+                lay: l,
+                n: self.n - r,
+                s: s1,
+                d: d1,
+                next_s: ns1,
+                next_d: nd1,
+                reward: r1,
+                done: e1,
+                discount: g1,
+                obs: o1,
+                next_obs: no1,
+                mask: m1,
+                next_mask: nm1,
+                demo: f1,
+                act: a1,
+            },
+        )
     }
 }
 
@@ -324,30 +426,59 @@ impl Batch {
         }
     }
 
-    /// No rows, the room kept.
-    pub(crate) fn clear(&mut self) {
-        self.n = 0;
-        for v in [
-            &mut self.s,
-            &mut self.d,
-            &mut self.reward,
-            &mut self.done,
-            &mut self.discount,
-            &mut self.next_s,
-            &mut self.next_d,
+    /// `n` rows of layout `l`: rows beyond the batch's are added as zeros,
+    /// rows beyond `n` dropped, the others kept as they are (a batch kept
+    /// between updates of one size is never filled with zeros again).
+    pub(crate) fn set_rows(&mut self, n: usize, l: Layout) {
+        self.n = n;
+        for (v, w) in [
+            (&mut self.s, l.s),
+            (&mut self.d, l.d),
+            (&mut self.reward, 1),
+            (&mut self.done, 1),
+            (&mut self.discount, 1),
+            (&mut self.next_s, l.s),
+            (&mut self.next_d, l.d),
         ] {
-            v.clear();
+            v.resize(n * w, 0.0);
         }
-        for per_robot in [
-            &mut self.obs,
-            &mut self.mask,
-            &mut self.demo,
-            &mut self.next_obs,
-            &mut self.next_mask,
+        for (per_robot, w) in [
+            (&mut self.obs, l.o),
+            (&mut self.mask, l.a),
+            (&mut self.demo, 1),
+            (&mut self.next_obs, l.o),
+            (&mut self.next_mask, l.a),
         ] {
-            per_robot.iter_mut().for_each(Vec::clear);
+            per_robot.resize_with(l.k, Vec::new);
+            per_robot.iter_mut().for_each(|v| v.resize(n * w, 0.0));
         }
-        self.act.iter_mut().for_each(Vec::clear);
+        self.act.resize_with(l.k, Vec::new);
+        self.act.iter_mut().for_each(|v| v.resize(n, 0));
+    }
+
+    /// Every row (of layout `l`, as [`set_rows`](Batch::set_rows) left
+    /// them), to be written.
+    pub(crate) fn rows_mut(&mut self, l: Layout) -> RowsMut<'_> {
+        fn each(vs: &mut [Vec<f32>]) -> Vec<&mut [f32]> {
+            vs.iter_mut().map(Vec::as_mut_slice).collect()
+        }
+        RowsMut {
+            lay: l,
+            n: self.n,
+            s: &mut self.s,
+            d: &mut self.d,
+            next_s: &mut self.next_s,
+            next_d: &mut self.next_d,
+            reward: &mut self.reward,
+            done: &mut self.done,
+            discount: &mut self.discount,
+            obs: each(&mut self.obs),
+            next_obs: each(&mut self.next_obs),
+            mask: each(&mut self.mask),
+            next_mask: each(&mut self.next_mask),
+            demo: each(&mut self.demo),
+            act: self.act.iter_mut().map(Vec::as_mut_slice).collect(),
+        }
     }
 }
 
@@ -437,10 +568,10 @@ mod tests {
         // Position 4 holds record 4; positions 0 and 1 records 5 and 6.
         // Appended to a batch, as a minibatch takes the demonstrations
         // after the replay's rows: each field the rows of the gathers one
-        // after the other; a cleared batch starts again.
+        // after the other; a batch set to no rows starts again.
         let parts = [r.gather(&[4]), copy.gather(&[0]), r.gather(&[0, 1])];
         let mut all = r.gather(&[2]);
-        all.clear();
+        all.set_rows(0, lay());
         assert_eq!((all.n, all.reward.len(), all.obs[1].len()), (0, 0, 0));
         r.gather_into(&[4], &mut all);
         copy.gather_into(&[0], &mut all);
@@ -462,6 +593,28 @@ mod tests {
         ];
         for (i, f) in fields.iter().enumerate() {
             assert_eq!(f(&all), cat(f), "field {i}");
+        }
+    }
+
+    #[test]
+    fn rows_written_in_parts_are_the_rows_of_one_gather() {
+        // Three-step returns on a ring that has wrapped, shifts ending here
+        // and there, rewards and observations all different.
+        let mut r = Replay::new(lay(), 9, 3, 0.9);
+        for i in 0..23 {
+            push(&mut r, i as f32 * 1.5 - 7.0, i % 5 == 2);
+        }
+        let idx = [3, 0, 8, 5, 5, 1, 6];
+        let whole = r.gather(&idx);
+        for at in 0..=idx.len() {
+            // Into a batch that held other rows before: every row is
+            // written again.
+            let mut b = r.gather(&[2, 4, 4, 0, 1, 1, 2, 3, 6]);
+            b.set_rows(idx.len(), lay());
+            let (first, second) = b.rows_mut(lay()).split_at(at);
+            r.write_rows(&idx[..at], first);
+            r.write_rows(&idx[at..], second);
+            assert_eq!(b, whole, "split after row {at}");
         }
     }
 }

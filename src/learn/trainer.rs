@@ -10,7 +10,8 @@ use super::dqn::Dqn;
 use super::hyper::HyperParams;
 use super::maddpg::Maddpg;
 use super::nets::{values, CResult};
-use super::replay::{Layout, Replay};
+use super::pair::Pair;
+use super::replay::{Layout, Replay, RowsMut};
 use super::segments::{self, RingFiles};
 use super::Algo;
 use crate::env::{self, ObsLayout};
@@ -441,26 +442,68 @@ impl DemoJob {
     }
 }
 
-/// The minibatch of an update, into `b` (cleared first): `demo_frac` of it
-/// from the demonstrations (while there are any), the rest from the replay,
-/// the replay's rows first.
+/// The minibatch of an update, into `b` (of `h.batch` rows after it):
+/// `demo_frac` of it from the demonstrations (while there are any), the
+/// rest from the replay, the replay's rows first. With `pool` the rows are
+/// copied on its two threads, half each (the same rows either way: the
+/// positions are drawn first, in the same order).
 pub(crate) fn fill_batch(
     replay: &Replay,
     demos: &Replay,
     h: &HyperParams,
     rng: &mut ChaCha8Rng,
     b: &mut super::replay::Batch,
+    pool: Option<&Pair>,
 ) {
     let n_demo = if demos.sampleable() > 0 {
         ((h.batch as f64 * h.demo_frac).round() as usize).min(h.batch - 1)
     } else {
         0
     };
-    b.clear();
-    replay.sample_into(h.batch - n_demo, rng, b);
-    if n_demo > 0 {
-        demos.sample_into(n_demo, rng, b);
+    let from_replay = replay.draw(h.batch - n_demo, rng);
+    let from_demos = if n_demo > 0 {
+        demos.draw(n_demo, rng)
+    } else {
+        Vec::new()
+    };
+    b.set_rows(h.batch, replay.lay);
+    let rows = b.rows_mut(replay.lay);
+    let parts = [(replay, &from_replay[..]), (demos, &from_demos[..])];
+    match pool {
+        Some(p) if h.batch >= 2 => {
+            let half = h.batch / 2;
+            let (first, second) = rows.split_at(half);
+            let (pa, pb) = split_parts(&parts, half);
+            p.join(|| write_parts(&pa, first), || write_parts(&pb, second));
+        }
+        _ => write_parts(&parts, rows),
     }
+}
+
+/// Rows drawn from a ring: the ring and its positions.
+type Part<'a> = (&'a Replay, &'a [usize]);
+
+/// `parts`' rows in order into `rows` (as many as there are positions).
+fn write_parts(parts: &[Part<'_>], mut rows: RowsMut<'_>) {
+    for &(ring, idx) in parts {
+        let (these, rest) = rows.split_at(idx.len());
+        ring.write_rows(idx, these);
+        rows = rest;
+    }
+}
+
+/// `parts` cut after their first `at` positions: the parts of the first
+/// `at` rows and of the rest.
+fn split_parts<'a>(parts: &[Part<'a>], at: usize) -> (Vec<Part<'a>>, Vec<Part<'a>>) {
+    let (mut first, mut rest) = (Vec::new(), Vec::new());
+    let mut left = at;
+    for &(ring, idx) in parts {
+        let cut = left.min(idx.len());
+        first.push((ring, &idx[..cut]));
+        rest.push((ring, &idx[cut..]));
+        left -= cut;
+    }
+    (first, rest)
 }
 
 /// The replay layout of a learning problem of sizes `dims`.
@@ -711,6 +754,7 @@ impl Trainer {
                 &self.h,
                 &mut self.rng_sample,
                 &mut self.batch,
+                self.learner.pool(),
             );
             self.learner
                 .update(&self.batch, &mut self.rng_update)
@@ -1334,4 +1378,87 @@ fn hyper_json(h: &HyperParams) -> Value {
         v["share_actors"] = Value::from(true);
     }
     v
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::learn::replay::Batch;
+
+    /// A ring of `cap` records of layout `lay` with `n` different records.
+    fn ring(lay: Layout, cap: usize, n: usize, salt: f32) -> Replay {
+        let mut r = Replay::new(lay, cap, 2, 0.9);
+        let mut rng = ChaCha8Rng::seed_from_u64(salt as u64);
+        for i in 0..n {
+            let v = |len: usize, rng: &mut ChaCha8Rng| -> Vec<f32> {
+                (0..len).map(|_| rng.random::<f32>() + salt).collect()
+            };
+            let mask: Vec<bool> = (0..lay.k * lay.a).map(|_| rng.random()).collect();
+            let act: Vec<usize> = (0..lay.k).map(|_| rng.random_range(0..lay.a)).collect();
+            let demo: Vec<bool> = (0..lay.k).map(|_| rng.random()).collect();
+            r.push(
+                &v(lay.s, &mut rng),
+                &v(lay.d, &mut rng),
+                &v(lay.k * lay.o, &mut rng),
+                &mask,
+                &act,
+                &demo,
+                rng.random(),
+                i % 7 == 3,
+            );
+        }
+        r
+    }
+
+    #[test]
+    fn a_minibatch_gathered_on_two_threads_is_the_one_gathered_on_one() {
+        let lay = Layout {
+            s: 5,
+            d: 2,
+            k: 3,
+            o: 4,
+            a: 3,
+        };
+        // The replay wrapped, the demonstrations not.
+        let replay = ring(lay, 40, 95, 10.0);
+        let demos = ring(lay, 40, 17, 20.0);
+        let no_demos = Replay::new(lay, 40, 2, 0.9);
+        let pair = Pair::new("fmsched-test-pair").expect("a helper thread");
+        for (batch, demo_frac) in [
+            (1, 0.25),
+            (2, 0.25),
+            (7, 0.25),
+            (64, 0.25),
+            (9, 0.8),
+            (33, 0.0),
+        ] {
+            for demos in [&demos, &no_demos] {
+                let h = HyperParams {
+                    batch,
+                    demo_frac,
+                    ..HyperParams::default()
+                };
+                let mut rng1 = ChaCha8Rng::seed_from_u64(batch as u64);
+                let mut rng2 = rng1.clone();
+                let mut one = Batch::default();
+                // The kept batch of a run, sized for another batch before.
+                let mut two = replay.sample(5, &mut ChaCha8Rng::seed_from_u64(1));
+                fill_batch(&replay, demos, &h, &mut rng1, &mut one, None);
+                fill_batch(&replay, demos, &h, &mut rng2, &mut two, Some(&pair));
+                let case = format!("batch {batch}, demo_frac {demo_frac}, {} demos", demos.len);
+                assert_eq!(one, two, "{case}");
+                assert_eq!(one.n, batch, "{case}");
+                assert_eq!(rng1.random::<u64>(), rng2.random::<u64>(), "{case}");
+                // The demonstrations' rows come last (their states are
+                // above 20, the replay's below 12).
+                let n_demo = if demos.len > 2 {
+                    ((batch as f64 * demo_frac).round() as usize).min(batch - 1)
+                } else {
+                    0
+                };
+                let from_demos = (0..batch).filter(|&r| one.s[r * lay.s] > 15.0);
+                assert!(from_demos.eq(batch - n_demo..batch), "{case}");
+            }
+        }
+    }
 }
