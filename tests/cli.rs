@@ -3,9 +3,12 @@
 // The `fmsched` binary: needs the `cli` feature (a default one).
 #![cfg(feature = "cli")]
 
+mod support;
+
 use serde_json::Value;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Command, Output};
+use support::Scratch;
 
 const CASE: &str = concat!(
     env!("CARGO_MANIFEST_DIR"),
@@ -26,12 +29,9 @@ fn stderr(o: &Output) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()
 }
 
-/// A fresh scratch directory for one test.
-fn scratch(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("fmsched-cli-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
+/// The scratch directory of test `name` (see `support::Scratch`).
+fn scratch(name: &str) -> Scratch {
+    Scratch::new("cli", name, true)
 }
 
 fn write(dir: &Path, name: &str, text: &str) -> String {
@@ -653,7 +653,6 @@ fn event_storms_are_refused_and_an_episode_stops_at_its_event_budget() {
     // The default budget leaves the case study alone.
     let o = fmsched(&["simulate", CASE, "--policy", "fcfs-backlog", "-n", "1"]);
     assert!(o.status.success(), "{}", stderr(&o));
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]

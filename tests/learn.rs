@@ -6,13 +6,16 @@
 //! curve files are written.
 #![cfg(feature = "train")]
 
+mod support;
+
 use fmsched::config::parse_line;
 use fmsched::eval::run_episodes;
 use fmsched::learn::{train, Algo, EpisodeReport, HyperParams, TrainOptions, TrainPhase};
 use fmsched::policy::neural::NeuralPolicy;
 use fmsched::{Error, Line, ObsLayout, Rule, RuleKind};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::sync::Arc;
+use support::Scratch;
 
 /// Two machines, two types with a skewed demand mix: a scheduler that
 /// releases the type in demand clearly beats uniform choices.
@@ -66,10 +69,9 @@ fn opts(algo: Algo, episodes: usize, seed: u64) -> TrainOptions {
     }
 }
 
-fn dir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("fmsched-learn-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    d
+/// The scratch directory of test `name` (see `support::Scratch`).
+fn dir(name: &str) -> Scratch {
+    Scratch::new("learn", name, false)
 }
 
 fn run(line: &Arc<Line>, o: &TrainOptions, out: &Path) -> fmsched::learn::TrainSummary {
@@ -372,7 +374,7 @@ fn a_run_killed_over_another_before_its_checkpoint_leaves_the_old_one_resumable(
     // From other starting weights, in a folder of its own: another tag.
     let init = dir("over-init");
     let mut i = a(1, 5);
-    i.init = Some(straight.clone());
+    i.init = Some(straight.to_path_buf());
     run(&line, &i, &init);
     assert_ne!(segment_tag(&init), segment_tag(&straight));
     for f in replay_files(&init) {
@@ -516,7 +518,7 @@ fn transfer_copies_the_tensors_that_fit() {
     let big = tiny(3, 3, "");
     let out = dir("transfer-dst");
     let mut o = opts(Algo::ModifiedMaddpg, 1, 2);
-    o.init = Some(src.clone());
+    o.init = Some(src.to_path_buf());
     let s = run(&big, &o, &out);
     for k in 0..3 {
         for t in ["l2.weight", "l2.bias"] {
@@ -586,7 +588,7 @@ fn shared_actors_are_every_robots_and_seed_another_robot_count() {
     let out = dir("share-dst");
     let mut o3 = opts(Algo::ModifiedMaddpg, 1, 4);
     o3.hyper.share_actors = true;
-    o3.init = Some(src.clone());
+    o3.init = Some(src.to_path_buf());
     let s = run(&three, &o3, &out);
     let mut got = s.transferred.clone();
     got.sort();

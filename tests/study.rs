@@ -6,9 +6,12 @@
 // Training needs the default feature `train`, the binary `cli`.
 #![cfg(all(feature = "cli", feature = "train"))]
 
+mod support;
+
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
+use support::Scratch;
 
 const ROOT: &str = env!("CARGO_MANIFEST_DIR");
 
@@ -31,11 +34,9 @@ fn ok(o: Output) -> String {
     String::from_utf8_lossy(&o.stdout).into_owned()
 }
 
-fn scratch(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("fmsched-study-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
+/// The scratch directory of test `name` (see `support::Scratch`).
+fn scratch(name: &str) -> Scratch {
+    Scratch::new("study", name, true)
 }
 
 /// Every file under `dir` but `work/` (checkpoints and timings), by path.
@@ -209,7 +210,6 @@ fn shards_merged_are_the_unsharded_study_and_restarts_resume() {
     let other = fmsched(&["study", &spec, "--out", &w]);
     assert_eq!(other.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&other.stderr).contains("another study"));
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -266,7 +266,6 @@ fn spec_errors_name_the_file_and_the_field() {
     ]);
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("--shard"));
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]

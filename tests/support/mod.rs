@@ -440,3 +440,46 @@ pub fn run_checked(sim: &mut Sim, policy: &mut dyn Policy, seed: u64, mut check:
         check(sim);
     }
 }
+
+/// A scratch directory of one test under the system's temporary directory
+/// (`fmsched-{kind}-{pid}-{name}`), emptied when made and removed when the
+/// test passes; a failing test keeps it (and says where) to be looked at.
+/// It reads as the `Path` it names.
+pub struct Scratch(std::path::PathBuf);
+
+impl Scratch {
+    /// The directory, made (`create`) or left for the code under test to
+    /// make.
+    pub fn new(kind: &str, name: &str, create: bool) -> Scratch {
+        let dir =
+            std::env::temp_dir().join(format!("fmsched-{kind}-{}-{name}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        if create {
+            std::fs::create_dir_all(&dir).expect("create a scratch directory");
+        }
+        Scratch(dir)
+    }
+}
+
+impl std::ops::Deref for Scratch {
+    type Target = std::path::Path;
+    fn deref(&self) -> &std::path::Path {
+        &self.0
+    }
+}
+
+impl AsRef<std::path::Path> for Scratch {
+    fn as_ref(&self) -> &std::path::Path {
+        &self.0
+    }
+}
+
+impl Drop for Scratch {
+    fn drop(&mut self) {
+        if std::thread::panicking() {
+            eprintln!("kept for a look: {}", self.0.display());
+        } else {
+            let _ = std::fs::remove_dir_all(&self.0);
+        }
+    }
+}
