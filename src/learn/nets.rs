@@ -714,21 +714,23 @@ impl Wide {
         let n = x.dim(0)?;
         let (c, h, ch) = (self.c, self.h, self.c * self.h);
         let xw = mm(x, &self.w.as_tensor().detach().narrow(0, 0, self.n_cont)?)?;
-        let mut out = vec![0.0f32; c * n * h];
+        // Critic by critic, row by row: each row appended, then its action
+        // rows added (no zeroed buffer first).
+        let mut out = Vec::with_capacity(c * n * h);
         read(&xw, |xw| {
             read(self.b.as_tensor(), |b| {
                 read(self.w.as_tensor(), |w| {
-                    for r in 0..n {
-                        for k in 0..c {
-                            let o = &mut out[(k * n + r) * h..(k * n + r + 1) * h];
+                    for k in 0..c {
+                        for r in 0..n {
                             let cols = k * h..(k + 1) * h;
-                            for ((y, xv), bv) in o
-                                .iter_mut()
-                                .zip(&xw[r * ch + k * h..r * ch + (k + 1) * h])
-                                .zip(&b[cols.clone()])
-                            {
-                                *y = xv + bv;
-                            }
+                            let at = out.len();
+                            out.extend(
+                                xw[r * ch + k * h..r * ch + (k + 1) * h]
+                                    .iter()
+                                    .zip(&b[cols.clone()])
+                                    .map(|(xv, bv)| xv + bv),
+                            );
+                            let o = &mut out[at..];
                             for (j, aj) in acts.iter().enumerate().take(self.slots) {
                                 if skip(j, k) {
                                     continue;
@@ -994,15 +996,12 @@ impl SCritic {
             _ => 0,
         };
         let w0 = h + hd;
-        let mut h0 = vec![0.0f32; c * n * w0];
-        for (i, row) in h0.chunks_mut(w0).enumerate() {
-            for (o, &v) in row[..h].iter_mut().zip(&z[i * h..(i + 1) * h]) {
-                *o = v.max(0.0);
-            }
+        // Every value written in order (no zeroed buffer first).
+        let mut h0 = Vec::with_capacity(c * n * w0);
+        for i in 0..c * n {
+            h0.extend(z[i * h..(i + 1) * h].iter().map(|v| v.max(0.0)));
             if let (Some(zd), true) = (zd, hd > 0) {
-                for (o, &v) in row[h..].iter_mut().zip(&zd[i * hd..(i + 1) * hd]) {
-                    *o = v.max(0.0);
-                }
+                h0.extend(zd[i * hd..(i + 1) * hd].iter().map(|v| v.max(0.0)));
             }
         }
         let mut inputs = vec![Tensor::from_vec(h0, (c, n, w0), &Device::Cpu)?];
@@ -1084,27 +1083,22 @@ impl SCritic {
         let g0 = g0.expect("a critic has layers");
         let (_, _, w0) = g0.dims3()?;
         let hd = w0 - h;
-        let mut gz = vec![0.0f32; c * n * h];
-        let mut gzd = zd.map(|_| vec![0.0f32; c * n * hd]);
-        // The ReLU's derivative (0 at 0) on each first layer's share.
-        let relu_back = |out: &mut [f32], pre: &[f32], g: &[f32]| {
-            for ((o, &p), &g) in out.iter_mut().zip(pre).zip(g) {
-                *o = if p > 0.0 { g } else { 0.0 };
-            }
+        let mut gz = Vec::with_capacity(c * n * h);
+        let mut gzd = zd.map(|_| Vec::with_capacity(c * n * hd));
+        // The ReLU's derivative (0 at 0) on each first layer's share,
+        // appended in order.
+        let relu_back = |out: &mut Vec<f32>, pre: &[f32], g: &[f32]| {
+            out.extend(
+                pre.iter()
+                    .zip(g)
+                    .map(|(&p, &g)| if p > 0.0 { g } else { 0.0 }),
+            );
         };
         read(&g0, |g0| {
             for (i, row) in g0.chunks_exact(w0).enumerate() {
-                relu_back(
-                    &mut gz[i * h..(i + 1) * h],
-                    &z[i * h..(i + 1) * h],
-                    &row[..h],
-                );
+                relu_back(&mut gz, &z[i * h..(i + 1) * h], &row[..h]);
                 if let (Some(gzd), Some(zd)) = (gzd.as_mut(), zd) {
-                    relu_back(
-                        &mut gzd[i * hd..(i + 1) * hd],
-                        &zd[i * hd..(i + 1) * hd],
-                        &row[h..],
-                    );
+                    relu_back(gzd, &zd[i * hd..(i + 1) * hd], &row[h..]);
                 }
             }
         })?;

@@ -92,10 +92,12 @@ pub(crate) fn actor_loss_grads(
             super::MASK_NEG
         }
     };
-    // The straight-through Gumbel-softmax.
-    let mut soft = vec![0.0f32; c * n * a];
-    let mut hard_st = vec![0.0f32; c * n * a];
+    // The straight-through Gumbel-softmax, row by row in order (no zeroed
+    // buffers first).
+    let mut soft = Vec::with_capacity(c * n * a);
+    let mut hard_st = Vec::with_capacity(c * n * a);
     let mut z = vec![0.0f32; a];
+    let mut e = vec![0.0f32; a];
     for k in 0..c {
         for r in 0..n {
             let o = (k * n + r) * a;
@@ -106,16 +108,15 @@ pub(crate) fn actor_loss_grads(
             let mx = z[top];
             let mut sum = 0.0f32;
             for j in 0..a {
-                let e = exp0(z[j] - mx);
-                soft[o + j] = e;
-                sum += e;
+                e[j] = exp0(z[j] - mx);
+                sum += e[j];
             }
-            for j in 0..a {
-                let s = soft[o + j] / sum;
-                soft[o + j] = s;
+            for (j, &ej) in e.iter().enumerate() {
+                let s = ej / sum;
+                soft.push(s);
                 let hard = if j == top { 1.0 } else { 0.0 };
                 // The forward value of `hard - soft.detach() + soft`.
-                hard_st[o + j] = (hard - s) + s;
+                hard_st.push((hard - s) + s);
             }
         }
     }
@@ -124,25 +125,19 @@ pub(crate) fn actor_loss_grads(
     let hh = b.zc.len() / (c * n);
     let hd = b.zd.as_ref().map_or(0, |v| v.len() / (c * n));
     let w0 = hh + hd;
-    let mut z1 = vec![0.0f32; c * n * hh];
-    let mut h0 = vec![0.0f32; c * n * w0];
+    let mut z1 = Vec::with_capacity(c * n * hh);
+    let mut h0 = Vec::with_capacity(c * n * w0);
     read(&mm(&ak, &b.soft_rows)?, |own| {
-        for (i, (z1r, h0r)) in z1
-            .chunks_exact_mut(hh)
-            .zip(h0.chunks_exact_mut(w0))
-            .enumerate()
-        {
+        for i in 0..c * n {
             let zc = &b.zc[i * hh..(i + 1) * hh];
             let ownr = &own[i * hh..(i + 1) * hh];
-            for (((z, h), &zc), &o) in z1r.iter_mut().zip(&mut h0r[..hh]).zip(zc).zip(ownr) {
+            for (&zc, &o) in zc.iter().zip(ownr) {
                 let v = zc + o;
-                *z = v;
-                *h = v.max(0.0);
+                z1.push(v);
+                h0.push(v.max(0.0));
             }
             if let Some(zd) = &b.zd {
-                for (h, &v) in h0r[hh..].iter_mut().zip(&zd[i * hd..(i + 1) * hd]) {
-                    *h = v.max(0.0);
-                }
+                h0.extend(zd[i * hd..(i + 1) * hd].iter().map(|v| v.max(0.0)));
             }
         }
     })?;
@@ -170,11 +165,11 @@ pub(crate) fn actor_loss_grads(
         })
         .collect();
     let mut loss = 0.0f32;
-    let mut g = vec![0.0f32; c * n];
+    let mut g = Vec::with_capacity(c * n);
     for k in 0..c {
         for r in 0..n {
             loss += coef[k] * q[k * n + r];
-            g[k * n + r] = coef[k];
+            g.push(coef[k]);
         }
     }
     // Back through the critics' later layers (weights constant); the
@@ -190,28 +185,24 @@ pub(crate) fn actor_loss_grads(
         gt = gin;
     }
     // At the first layer's state-action branch, then at the relaxed action.
-    let mut gz = vec![0.0f32; c * n * hh];
+    let mut gz = Vec::with_capacity(c * n * hh);
     read(&gt, |g| {
-        for ((gzr, z1r), gr) in gz
-            .chunks_exact_mut(hh)
-            .zip(z1.chunks_exact(hh))
-            .zip(g.chunks_exact(w0))
-        {
-            for ((o, &zv), &gv) in gzr.iter_mut().zip(z1r).zip(&gr[..hh]) {
-                *o = if zv >= 0.0 { gv } else { 0.0 };
-            }
+        for (z1r, gr) in z1.chunks_exact(hh).zip(g.chunks_exact(w0)) {
+            gz.extend(
+                z1r.iter()
+                    .zip(&gr[..hh])
+                    .map(|(&zv, &gv)| if zv >= 0.0 { gv } else { 0.0 }),
+            );
         }
     })?;
     let gzt = Tensor::from_vec(gz, (c, n, hh), cpu)?;
     // Through the softmax to the logits, then the policy terms' gradients.
-    let mut gl = vec![0.0f32; c * n * a];
+    let mut gl = Vec::with_capacity(c * n * a);
     read(&mm(&gzt, &b.soft_rows.transpose(1, 2)?)?, |g_ak| {
         for i in 0..c * n {
             let o = i * a;
             let dot: f32 = (0..a).map(|j| g_ak[o + j] * soft[o + j]).sum();
-            for j in 0..a {
-                gl[o + j] = soft[o + j] * (g_ak[o + j] - dot) / t.temp;
-            }
+            gl.extend((0..a).map(|j| soft[o + j] * (g_ak[o + j] - dot) / t.temp));
         }
     })?;
     loss += policy_terms_grad(logits, b, t, c, n, a, &mneg, &mut gl);
