@@ -4,6 +4,8 @@
 //! `Policy::decide` over whole episodes, threads agree with one thread,
 //! decisions allocate nothing of their own, and writing is atomic.
 
+mod support;
+
 use fmsched::config::{load_line, parse_line};
 use fmsched::env::{PlantBuf, PlantState};
 use fmsched::policy::neural::{
@@ -14,8 +16,9 @@ use proptest::prelude::*;
 use safetensors::tensor::{Dtype, TensorView};
 use std::cell::Cell;
 use std::collections::HashMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::sync::Arc;
+use support::Scratch;
 
 // ----- an allocation counter for the current thread -----
 
@@ -80,28 +83,14 @@ fn bytes_of(actor: ActorKind, layout: ObsLayout) -> Vec<u8> {
     policy_bytes(&m, &t).expect("a valid fixture serialises")
 }
 
-/// A scratch directory of this test, removed on drop.
-struct TempDir(PathBuf);
-impl TempDir {
-    fn new(tag: &str) -> TempDir {
-        let p = std::env::temp_dir().join(format!("fmsched-neural-{}-{tag}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&p);
-        std::fs::create_dir_all(&p).expect("create a temp dir");
-        TempDir(p)
-    }
-    fn entries(&self) -> Vec<String> {
-        let mut v: Vec<String> = std::fs::read_dir(&self.0)
-            .expect("list the temp dir")
-            .map(|e| e.expect("entry").file_name().to_string_lossy().into_owned())
-            .collect();
-        v.sort();
-        v
-    }
-}
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
+/// The names in `dir`, sorted.
+fn entries(dir: &Path) -> Vec<String> {
+    let mut v: Vec<String> = std::fs::read_dir(dir)
+        .expect("list the scratch dir")
+        .map(|e| e.expect("entry").file_name().to_string_lossy().into_owned())
+        .collect();
+    v.sort();
+    v
 }
 
 /// The reference forward pass: textbook matrix-vector products over the
@@ -172,15 +161,13 @@ fn refused(bytes: &[u8], needle: &str) {
 
 #[test]
 fn write_load_gives_the_same_logits_for_every_actor_and_layout() {
-    let dir = TempDir::new("roundtrip");
+    let dir = Scratch::new("neural", "roundtrip", true);
     let line = case_study();
     let sim = Sim::new(Arc::new(line.clone()), 11);
     for (actor, _) in KINDS {
         for layout in [ObsLayout::Paper, ObsLayout::Extended] {
             let (meta, tensors) = fixture(actor, layout, 5);
-            let path = dir
-                .0
-                .join(format!("{}-{}.safetensors", actor.name(), layout.name()));
+            let path = dir.join(format!("{}-{}.safetensors", actor.name(), layout.name()));
             write_policy(&path, &meta, &tensors).expect("write");
             let p = NeuralPolicy::load(&path).expect("load");
             assert_eq!(p.meta(), &meta);
@@ -759,17 +746,17 @@ fn decisions_allocate_nothing_of_their_own() {
 
 #[test]
 fn write_policy_is_atomic() {
-    let dir = TempDir::new("atomic");
+    let dir = Scratch::new("neural", "atomic", true);
     let (meta, tensors) = fixture(ActorKind::QShared, ObsLayout::Paper, 3);
-    let path = dir.0.join("policy.safetensors");
+    let path = dir.join("policy.safetensors");
     // Refused content: nothing is written.
     let mut bad = tensors.clone();
     bad[0].data[0] = f32::NAN;
     assert!(write_policy(&path, &meta, &bad).is_err());
-    assert!(dir.entries().is_empty(), "{:?}", dir.entries());
+    assert!(entries(&dir).is_empty(), "{:?}", entries(&dir));
     // A good write, then an overwrite with other weights replaces it whole.
     write_policy(&path, &meta, &tensors).expect("write");
-    assert_eq!(dir.entries(), vec!["policy.safetensors".to_string()]);
+    assert_eq!(entries(&dir), vec!["policy.safetensors".to_string()]);
     let (meta2, tensors2) = fixture(ActorKind::QShared, ObsLayout::Paper, 4);
     write_policy(&path, &meta2, &tensors2).expect("overwrite");
     assert_eq!(
@@ -783,7 +770,7 @@ fn write_policy_is_atomic() {
         policy_bytes(&meta2, &tensors2).unwrap()
     );
     // The rename fails (the target is a non-empty directory): the temp file is removed.
-    let target = dir.0.join("taken");
+    let target = dir.join("taken");
     std::fs::create_dir(&target).unwrap();
     std::fs::write(target.join("x"), b"x").unwrap();
     let e = write_policy(&target, &meta, &tensors)
@@ -791,11 +778,11 @@ fn write_policy_is_atomic() {
         .to_string();
     assert!(e.contains("taken"), "{e}");
     assert_eq!(
-        dir.entries(),
+        entries(&dir),
         vec!["policy.safetensors".to_string(), "taken".to_string()]
     );
     // A missing directory is an error naming the path.
-    let e = write_policy(&dir.0.join("no/such/p.safetensors"), &meta, &tensors)
+    let e = write_policy(&dir.join("no/such/p.safetensors"), &meta, &tensors)
         .unwrap_err()
         .to_string();
     assert!(e.contains("no/such/p.safetensors"), "{e}");
