@@ -8,7 +8,7 @@ mod support;
 use serde_json::Value;
 use std::path::Path;
 use std::process::{Command, Output};
-use support::Scratch;
+use support::{entries, Scratch};
 
 const CASE: &str = concat!(
     env!("CARGO_MANIFEST_DIR"),
@@ -712,11 +712,7 @@ fn gen_lines_writes_valid_lines_deterministically() {
         ]);
         assert!(o.status.success(), "{}", stderr(&o));
     }
-    let mut names: Vec<String> = std::fs::read_dir(&a)
-        .unwrap()
-        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
-        .collect();
-    names.sort();
+    let names = entries(&a);
     let want: Vec<String> = (0..6).map(|i| format!("line-{i:03}.yaml")).collect();
     assert_eq!(names, want, "no temporary files are left behind");
     let mut distinct = std::collections::HashSet::new();
@@ -969,11 +965,7 @@ fn compare_and_report_draw_a_png_when_asked() {
         );
     }
     // Nothing but the two charts was left in the directory (no temporaries).
-    let mut names: Vec<_> = std::fs::read_dir(&dir)
-        .unwrap()
-        .map(|e| e.unwrap().file_name().into_string().unwrap())
-        .collect();
-    names.sort();
+    let names = entries(&dir);
     assert_eq!(names, ["compare.png", "report.png"]);
 }
 

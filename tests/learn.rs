@@ -15,7 +15,7 @@ use fmsched::policy::neural::NeuralPolicy;
 use fmsched::{Error, Line, ObsLayout, Rule, RuleKind};
 use std::path::Path;
 use std::sync::Arc;
-use support::Scratch;
+use support::{entries, Scratch};
 
 /// Two machines, two types with a skewed demand mix: a scheduler that
 /// releases the type in demand clearly beats uniform choices.
@@ -110,12 +110,10 @@ fn named_segments(out: &Path) -> Vec<String> {
 
 /// The files in `out/replay`, as paths relative to `out`, sorted.
 fn replay_files(out: &Path) -> Vec<String> {
-    let mut files: Vec<String> = std::fs::read_dir(out.join("replay"))
-        .unwrap()
-        .map(|e| format!("replay/{}", e.unwrap().file_name().to_string_lossy()))
-        .collect();
-    files.sort();
-    files
+    entries(&out.join("replay"))
+        .into_iter()
+        .map(|f| format!("replay/{f}"))
+        .collect()
 }
 
 #[test]
@@ -219,10 +217,7 @@ fn resume_ends_where_an_uninterrupted_run_does() {
         run(&line, &opts(algo, 2, 9), &split);
         // The checkpoint is in place when `train` returns (its flush and
         // rename run beside the next episode, and the run's end waits).
-        let names: Vec<String> = std::fs::read_dir(&split)
-            .unwrap()
-            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
-            .collect();
+        let names = entries(&split);
         assert!(!names.iter().any(|n| n.contains(".tmp.")), "{names:?}");
         let ckpt = std::fs::read(split.join("checkpoint.safetensors")).unwrap();
         let n = u64::from_le_bytes(ckpt[..8].try_into().unwrap()) as usize;

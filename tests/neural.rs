@@ -18,7 +18,7 @@ use std::cell::Cell;
 use std::collections::HashMap;
 use std::path::Path;
 use std::sync::Arc;
-use support::Scratch;
+use support::{entries, Scratch};
 
 // ----- an allocation counter for the current thread -----
 
@@ -81,16 +81,6 @@ fn fixture(actor: ActorKind, layout: ObsLayout, seed: u64) -> (PolicyMeta, Vec<P
 fn bytes_of(actor: ActorKind, layout: ObsLayout) -> Vec<u8> {
     let (m, t) = fixture(actor, layout, 7);
     policy_bytes(&m, &t).expect("a valid fixture serialises")
-}
-
-/// The names in `dir`, sorted.
-fn entries(dir: &Path) -> Vec<String> {
-    let mut v: Vec<String> = std::fs::read_dir(dir)
-        .expect("list the scratch dir")
-        .map(|e| e.expect("entry").file_name().to_string_lossy().into_owned())
-        .collect();
-    v.sort();
-    v
 }
 
 /// The reference forward pass: textbook matrix-vector products over the

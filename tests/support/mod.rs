@@ -441,6 +441,21 @@ pub fn run_checked(sim: &mut Sim, policy: &mut dyn Policy, seed: u64, mut check:
     }
 }
 
+/// The names of the entries of `dir`, sorted.
+pub fn entries(dir: &std::path::Path) -> Vec<String> {
+    let mut v: Vec<String> = std::fs::read_dir(dir)
+        .unwrap_or_else(|e| panic!("list {}: {e}", dir.display()))
+        .map(|e| {
+            e.expect("a directory entry")
+                .file_name()
+                .to_string_lossy()
+                .into_owned()
+        })
+        .collect();
+    v.sort();
+    v
+}
+
 /// A scratch directory of one test under the system's temporary directory
 /// (`fmsched-{kind}-{pid}-{name}`), emptied when made and removed when the
 /// test passes; a failing test keeps it (and says where) to be looked at.
