@@ -249,7 +249,17 @@ pub struct Sim {
     event_budget: u64,
     /// The episode stopped at its event budget (it is `done` too).
     out_of_events: bool,
+    /// The earliest of `times` and its slot, as the scan gives them
+    /// ([`earliest`]), kept from the scan that ended the last run of events
+    /// at an epoch and updated by the writes to `times` made while the
+    /// robots act ([`Sim::set_time`]); `next_slot` is [`STALE`] when it is
+    /// not known.
+    next_at: f64,
+    next_slot: usize,
 }
+
+/// [`Sim::next_slot`] when the earliest event is not known.
+const STALE: usize = usize::MAX;
 
 /// Machine `j`'s status and whether it is ready, from its state `ms` and
 /// operation `op` and the buffers' free slots and unclaimed parts.
@@ -362,6 +372,8 @@ impl Sim {
             trace: Recorder(None),
             event_budget: DEFAULT_EVENT_BUDGET,
             out_of_events: false,
+            next_at: INF,
+            next_slot: STALE,
             line,
         };
         sim.reset(seed);
@@ -370,6 +382,7 @@ impl Sim {
 
     /// Start a new episode with `seed`, reusing all memory.
     pub fn reset(&mut self, seed: u64) {
+        self.next_slot = STALE;
         let line = self.line.clone();
         let n_l = line.n_products();
         self.seed = seed;
@@ -478,6 +491,7 @@ impl Sim {
     /// called this does not know the episode's real future. Deterministic
     /// demand has no random future and is left as it is.
     pub fn resample_future(&mut self, seed: u64) {
+        self.next_slot = STALE;
         let line = &*self.line;
         let poisson = line.demand.process == DemandProcess::Poisson;
         for j in 0..line.n_machines() {
@@ -548,6 +562,8 @@ impl Sim {
             epochs,
             event_budget,
             out_of_events,
+            next_at,
+            next_slot,
         );
         // `trace` is not copied: a copy does not record.
     }
@@ -1039,7 +1055,7 @@ impl Sim {
                 to: j,
             });
             self.mach[j].op = Op::AwaitRobot;
-            self.times[self.travels + robot] = self.t + dist;
+            self.set_time(self.travels + robot, self.t + dist);
             self.rstat[robot].travel_since = self.t;
         } else {
             self.begin_service::<T>(j);
@@ -1087,12 +1103,22 @@ impl Sim {
     fn run_events<const T: bool>(&mut self, at_least_one: bool) {
         let mut progressed = !at_least_one;
         loop {
-            let (t, e) = self.next_event();
+            let scan = if self.next_slot != STALE {
+                // Known since the last epoch (the robots' acts kept it).
+                let known = (self.next_at, self.next_slot);
+                self.next_slot = STALE;
+                known
+            } else {
+                earliest(&self.times)
+            };
+            let (t, e) = self.event_of(scan);
             if t > self.t {
                 if progressed {
                     // Every event at self.t has happened: is this an epoch?
                     self.refresh_noted::<T>();
                     if self.epoch_ready() {
+                        // The next run starts from this scan.
+                        (self.next_at, self.next_slot) = scan;
                         return;
                     }
                 }
@@ -1136,8 +1162,8 @@ impl Sim {
     /// The next event. Simultaneous events happen in this order: operation
     /// ends (by machine), failures and repairs (by machine), robot arrivals
     /// (by robot), orders; the end of the shift last.
-    fn next_event(&self) -> (f64, Event) {
-        let (best, k) = earliest(&self.times);
+    #[inline(always)]
+    fn event_of(&self, (best, k): (f64, usize)) -> (f64, Event) {
         // An event at the horizon still happens before the shift ends.
         if best > self.line.horizon_s {
             return (self.line.horizon_s, Event::Horizon);
@@ -1305,6 +1331,22 @@ impl Sim {
         }
     }
 
+    /// Write event slot `i`, keeping the known earliest event
+    /// ([`Sim::next_slot`]) what a scan would give: a time before it (or
+    /// equal, in a lower slot) is the new earliest; a later time in its slot
+    /// makes it unknown.
+    #[inline(always)]
+    fn set_time(&mut self, i: usize, v: f64) {
+        self.times[i] = v;
+        if self.next_slot != STALE {
+            if v < self.next_at || (v == self.next_at && i < self.next_slot) {
+                (self.next_at, self.next_slot) = (v, i);
+            } else if i == self.next_slot {
+                self.next_slot = STALE;
+            }
+        }
+    }
+
     #[inline]
     fn start_op<const T: bool>(&mut self, j: usize, op: Op, duration: f64) {
         if T {
@@ -1312,10 +1354,10 @@ impl Sim {
         }
         self.mach[j].op = op;
         if self.ms[j].up == 1 {
-            self.times[j] = self.t + duration;
+            self.set_time(j, self.t + duration);
         } else {
             self.mach[j].op_left = duration;
-            self.times[j] = INF;
+            self.set_time(j, INF);
         }
     }
 
@@ -1435,6 +1477,15 @@ impl Sim {
     /// Used by the property tests; cheap enough to call after every step.
     pub fn check_invariants(&self) -> std::result::Result<(), String> {
         let line = &self.line;
+        if self.next_slot != STALE {
+            let (best, k) = earliest(&self.times);
+            if (self.next_at.to_bits(), self.next_slot) != (best.to_bits(), k) {
+                return Err(format!(
+                    "the known earliest event ({}, slot {}) is not the scan's ({best}, slot {k})",
+                    self.next_at, self.next_slot
+                ));
+            }
+        }
         for r in 0..line.n_robots() {
             let want = self.acted >> r & 1 == 0 && self.pending.contains(&(r as u32));
             if self.awaits(r) != want {
