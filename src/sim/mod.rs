@@ -1159,9 +1159,11 @@ impl Sim {
         self.task_bits != 0 && self.idle != 0
     }
 
-    /// The next event. Simultaneous events happen in this order: operation
-    /// ends (by machine), failures and repairs (by machine), robot arrivals
-    /// (by robot), orders; the end of the shift last.
+    /// The next event, from the scan of the event slots: the least time
+    /// `best` and its first slot `k` ([`earliest`]). Simultaneous events
+    /// happen in this order: operation ends (by machine), failures and
+    /// repairs (by machine), robot arrivals (by robot), orders; the end of
+    /// the shift last.
     #[inline(always)]
     fn event_of(&self, (best, k): (f64, usize)) -> (f64, Event) {
         // An event at the horizon still happens before the shift ends.
