@@ -151,14 +151,23 @@ impl<'a> Epoch<'a> {
         Some((self.sim, self.mask))
     }
     /// The flag of `action` in the mask when it holds for this state and
-    /// for `robot`; forgets the mask either way (an assignment follows).
+    /// for `robot` (the wait's is known without a mask for a robot that
+    /// awaits); forgets the mask either way (an assignment follows).
     fn fresh_flag(&mut self, robot: usize, action: usize) -> Option<bool> {
-        let known = match std::mem::replace(&mut self.fresh, Fresh::Stale) {
+        let fresh = std::mem::replace(&mut self.fresh, Fresh::Stale);
+        if !self.sim.awaits(robot) {
+            return None;
+        }
+        // A robot that awaits may always wait, whatever the mask holds.
+        if action + 1 == self.sim.line().n_actions() {
+            return Some(true);
+        }
+        let known = match fresh {
             Fresh::Stale => false,
             Fresh::All => true,
             Fresh::Row(start, end) => (start..end).contains(&action),
         };
-        (known && self.sim.awaits(robot)).then(|| self.mask.get(action).copied().unwrap_or(false))
+        known.then(|| self.mask.get(action).copied().unwrap_or(false))
     }
     /// Whether `robot` is pending and not yet assigned.
     pub fn awaits(&self, robot: usize) -> bool {

@@ -293,8 +293,11 @@ impl Policy for Rule {
     }
 
     fn decide_epoch(&mut self, epoch: &mut Epoch<'_>) -> Result<()> {
-        if !self.kind.workcenter_initiated() {
+        if self.kind == RuleKind::Random {
             return decide_in_robot_order(self, epoch);
+        }
+        if !self.kind.workcenter_initiated() {
+            return self.vehicle_epoch(epoch);
         }
         if self.kind != RuleKind::ShortestTask {
             return nearest_robot_epoch(self.kind, epoch);
@@ -388,6 +391,38 @@ fn nearest_robot_epoch(kind: RuleKind, epoch: &mut Epoch<'_>) -> Result<()> {
 }
 
 impl Rule {
+    /// The epoch of a vehicle-initiated rule (not random) on the simulator:
+    /// what [`decide_in_robot_order`] assigns, each pending robot in robot
+    /// order on the state the robots before it left, without building the
+    /// whole mask for each. The machine is chosen among the task machines
+    /// (each has a flag set in its row) and only its row is written.
+    fn vehicle_epoch(&mut self, epoch: &mut Epoch<'_>) -> Result<()> {
+        let wait = epoch.sim().line().n_actions() - 1;
+        for k in 0..epoch.sim().pending().len() {
+            let r = epoch.sim().pending()[k] as usize;
+            if !epoch.awaits(r) {
+                // Assigned before this call: its mask holds only the wait.
+                let (sim, mask) = epoch.view(r);
+                let a = self.decide_vehicle(sim, r, mask);
+                epoch.assign(r, a)?;
+                continue;
+            }
+            let a = match self.vehicle_machine(epoch.sim(), r, None) {
+                Some(j) => match epoch.view_row(j) {
+                    Some((sim, mask)) => {
+                        let lp1 = sim.line().n_products() + 1;
+                        debug_assert!(any_allowed(&mask[j * lp1..(j + 1) * lp1]));
+                        best_on_machine(sim, j, mask).unwrap_or(wait)
+                    }
+                    None => wait,
+                },
+                None => wait,
+            };
+            epoch.assign(r, a)?;
+        }
+        Ok(())
+    }
+
     /// A vehicle-initiated rule's (or random's) action for `robot` given
     /// its `mask` on `sim`, a simulator or a reported plant state.
     /// Workcenter-initiated rules decide through [`workcenter_pick`].
@@ -412,25 +447,44 @@ impl Rule {
                 .nth(k)
                 .map_or(wait, |(i, _)| i);
         }
+        self.vehicle_machine(sim, robot, Some(mask))
+            .and_then(|j| best_on_machine(sim, j, mask))
+            .unwrap_or(wait)
+    }
+
+    /// The machine a vehicle-initiated rule (not random) sends `robot` to:
+    /// the first by the rule's key among the candidate machines whose row
+    /// of `mask` has a flag set. With no mask, every candidate counts: the
+    /// simulator's task machines, each of which has a flag set in its row
+    /// (`Sim::mask_row`), so the rows need not be written to be read.
+    fn vehicle_machine<S: RuleInput + ?Sized>(
+        &mut self,
+        sim: &S,
+        robot: usize,
+        mask: Option<&[bool]>,
+    ) -> Option<usize> {
+        let line = sim.line();
         let lp1 = line.n_products() + 1;
         if self.kind == RuleKind::OwPriority {
             self.ow.resize(line.n_machines(), 0.0);
             props::opportunity_windows(line, &sim.plant(), &mut self.ow);
         }
         let ps = sim.plant();
-        let pos = ps.robot_machine[robot] as f64;
         let mut best: Option<((f64, f64, f64), usize)> = None;
         let mut tasks = candidate_machines(sim);
         while tasks != 0 {
             let j = tasks.trailing_zeros() as usize;
             tasks &= tasks - 1;
-            if !any_allowed(&mask[j * lp1..(j + 1) * lp1]) {
+            if mask.is_some_and(|m| !any_allowed(&m[j * lp1..(j + 1) * lp1])) {
                 continue;
             }
             let ready = sim.ready_since(j);
             let key = match self.kind {
                 RuleKind::FcfsBacklog => (ready, 0.0, 0.0),
-                RuleKind::Nearest => ((pos - j as f64).abs(), ready, 0.0),
+                RuleKind::Nearest => {
+                    let pos = ps.robot_machine[robot] as f64;
+                    ((pos - j as f64).abs(), ready, 0.0)
+                }
                 RuleKind::OwPriority => ((j != line.bottleneck) as u8 as f64, self.ow[j], ready),
                 RuleKind::MinOutgoingSpace => {
                     // The buffer the finished part on `j` goes to (its route
@@ -454,7 +508,6 @@ impl Rule {
                 best = Some((key, j));
             }
         }
-        best.and_then(|(_, j)| best_on_machine(sim, j, mask))
-            .unwrap_or(wait)
+        best.map(|(_, j)| j)
     }
 }
