@@ -154,20 +154,16 @@ impl<'a> Epoch<'a> {
     /// for `robot` (the wait's is known without a mask for a robot that
     /// awaits); forgets the mask either way (an assignment follows).
     fn fresh_flag(&mut self, robot: usize, action: usize) -> Option<bool> {
-        let fresh = std::mem::replace(&mut self.fresh, Fresh::Stale);
-        if !self.sim.awaits(robot) {
-            return None;
-        }
-        // A robot that awaits may always wait, whatever the mask holds.
-        if action + 1 == self.sim.line().n_actions() {
-            return Some(true);
-        }
-        let known = match fresh {
-            Fresh::Stale => false,
+        let known = match std::mem::replace(&mut self.fresh, Fresh::Stale) {
+            // No mask, but a robot that awaits may always wait.
+            Fresh::Stale => {
+                let wait = action + 1 == self.sim.line().n_actions();
+                return (wait && self.sim.awaits(robot)).then_some(true);
+            }
             Fresh::All => true,
             Fresh::Row(start, end) => (start..end).contains(&action),
         };
-        known.then(|| self.mask.get(action).copied().unwrap_or(false))
+        (known && self.sim.awaits(robot)).then(|| self.mask.get(action).copied().unwrap_or(false))
     }
     /// Whether `robot` is pending and not yet assigned.
     pub fn awaits(&self, robot: usize) -> bool {
@@ -328,6 +324,37 @@ mod tests {
                         };
                         let at = format!("strict {strict}, row {j}");
                         assert_checked(&sim, strict, &mut mask, look, (robot, a), &at);
+                    }
+                }
+            }
+        }
+    }
+
+    /// Without a view, an assignment is what the simulator's check gives, a
+    /// wait included: a robot that awaits may wait without a mask, and one
+    /// that has acted, is not pending or is out of range is still refused
+    /// (strict) or waits. From the epoch's start, and after one robot has
+    /// waited or taken a task.
+    #[test]
+    fn an_assignment_without_a_view_is_the_checked_one() {
+        let sim = two_pending();
+        let n_a = sim.line().n_actions();
+        let r0 = sim.pending()[0] as usize;
+        let mut r0_mask = vec![false; n_a];
+        sim.action_mask(r0, &mut r0_mask);
+        let task = r0_mask.iter().position(|&ok| ok).unwrap();
+        assert!(task < n_a - 1, "the epoch has a task");
+        let mut mask = Vec::new();
+        for first in [None, Some(n_a - 1), Some(task)] {
+            let mut start = sim.clone();
+            if let Some(a) = first {
+                start.act(r0, a).unwrap();
+            }
+            for strict in [true, false] {
+                for robot in 0..3 {
+                    for a in 0..n_a + 1 {
+                        let at = format!("strict {strict}, robot {r0} first {first:?}");
+                        assert_checked(&start, strict, &mut mask, |_| {}, (robot, a), &at);
                     }
                 }
             }
