@@ -41,6 +41,8 @@ pub struct Rollout {
     mask: Vec<bool>,
     candidates: Vec<usize>,
     base_scores: Vec<f64>,
+    /// The other candidates' scores, `[candidate][future]` (reused).
+    scores: Vec<f64>,
     confidence: f64,
     /// The copy each candidate is simulated on (reused, no allocation).
     work: Option<Box<Sim>>,
@@ -203,6 +205,7 @@ impl Rollout {
             mask: Vec::new(),
             candidates: Vec::new(),
             base_scores: Vec::new(),
+            scores: Vec::new(),
             confidence: DEFAULT_CONFIDENCE,
             work: None,
             futures_at: Vec::new(),
@@ -401,7 +404,8 @@ impl Rollout {
     }
 
     /// The score of `action` for `robot` on the decision's future `f`
-    /// (drawn by [`draw_futures`](Rollout::draw_futures)).
+    /// (drawn by [`draw_futures`](Rollout::draw_futures)), played on a copy
+    /// of it.
     fn score(&mut self, robot: usize, action: usize, f: usize) -> f64 {
         let from = &self.futures_at[f];
         let c: &mut Sim = match &mut self.work {
@@ -411,21 +415,41 @@ impl Rollout {
             }
             None => self.work.insert(Box::new(from.clone())),
         };
-        if c.act(robot, action).is_err() {
-            return f64::NEG_INFINITY;
-        }
-        let rule = &mut self.base;
-        // The robots still unassigned in this epoch, and everything after,
-        // decide by the base rule (which never proposes an infeasible task).
-        let _ = rule.decide_epoch(&mut Epoch::lenient(c, &mut self.mask));
-        c.advance();
-        let end = c.time_s() + self.horizon_s;
-        while !c.done() && c.time_s() < end {
-            let _ = rule.decide_epoch(&mut Epoch::lenient(c, &mut self.mask));
-            c.advance();
-        }
-        satisfied(c) - 0.01 * c.ppl()
+        play_out(c, &mut self.base, &mut self.mask, self.horizon_s, robot, action)
     }
+
+    /// [`score`](Rollout::score), played on future `f` itself, which is
+    /// spent: the last look-ahead of the decision on it needs no copy.
+    fn score_spending(&mut self, robot: usize, action: usize, f: usize) -> f64 {
+        let c = &mut self.futures_at[f];
+        play_out(c, &mut self.base, &mut self.mask, self.horizon_s, robot, action)
+    }
+}
+
+/// Apply `action` for `robot` on `c`, let `rule` decide the robots still
+/// unassigned in this epoch and everything after for `horizon_s`, and score
+/// the end: satisfied units less 0.01 per unit of PPL (`-inf` when the
+/// action is infeasible).
+fn play_out(
+    c: &mut Sim,
+    rule: &mut Rule,
+    mask: &mut Vec<bool>,
+    horizon_s: f64,
+    robot: usize,
+    action: usize,
+) -> f64 {
+    if c.act(robot, action).is_err() {
+        return f64::NEG_INFINITY;
+    }
+    // The base rule never proposes an infeasible task.
+    let _ = rule.decide_epoch(&mut Epoch::lenient(c, mask));
+    c.advance();
+    let end = c.time_s() + horizon_s;
+    while !c.done() && c.time_s() < end {
+        let _ = rule.decide_epoch(&mut Epoch::lenient(c, mask));
+        c.advance();
+    }
+    satisfied(c) - 0.01 * c.ppl()
 }
 
 impl Policy for Rollout {
@@ -454,22 +478,31 @@ impl Policy for Rollout {
         let key = splitmix(self.episode_seed ^ splitmix(self.decisions));
         let nf = self.futures as usize;
         self.draw_futures(sim, key, nf);
-        // The base rule's own choice first: every other candidate is judged
-        // by its paired difference to it on the same futures.
+        // Every candidate but the base rule's own choice on copies of each
+        // future, then the base's choice on the future itself; each is then
+        // judged by its paired difference to the base's on the same futures.
         let mut base_scores = std::mem::take(&mut self.base_scores);
+        let mut scores = std::mem::take(&mut self.scores);
+        let candidates = std::mem::take(&mut self.candidates);
         base_scores.clear();
+        scores.clear();
+        scores.resize(candidates.len() * nf, 0.0);
         for f in 0..nf {
-            base_scores.push(self.score(robot, base, f));
+            for (i, &a) in candidates.iter().enumerate() {
+                if a != base {
+                    scores[i * nf + f] = self.score(robot, a, f);
+                }
+            }
+            base_scores.push(self.score_spending(robot, base, f));
         }
         let mut best = (0.0, base);
-        let candidates = std::mem::take(&mut self.candidates);
-        for &a in &candidates {
+        for (i, &a) in candidates.iter().enumerate() {
             if a == base {
                 continue;
             }
             let (mut sum, mut sum2) = (0.0, 0.0);
             for (f, &b) in base_scores.iter().enumerate() {
-                let d = self.score(robot, a, f) - b;
+                let d = scores[i * nf + f] - b;
                 sum += d;
                 sum2 += d * d;
             }
@@ -489,6 +522,7 @@ impl Policy for Rollout {
             }
         }
         self.base_scores = base_scores;
+        self.scores = scores;
         self.candidates = candidates;
         best.1
     }
