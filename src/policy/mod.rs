@@ -85,20 +85,6 @@ pub struct Epoch<'a> {
     sim: &'a mut Sim,
     mask: &'a mut Vec<bool>,
     strict: bool,
-    /// Which flags of `mask` hold for the current state (no assignment
-    /// since they were written) and for every robot that awaits.
-    fresh: Fresh,
-}
-
-/// The flags of an [`Epoch`]'s mask that say which actions are feasible.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Fresh {
-    /// None (an assignment since, or a view of a robot that does not await).
-    Stale,
-    /// All of them: `view` of a robot that awaits.
-    All,
-    /// The actions `start .. end` (one machine's row): `view_row`.
-    Row(usize, usize),
 }
 
 impl<'a> Epoch<'a> {
@@ -110,7 +96,6 @@ impl<'a> Epoch<'a> {
             sim,
             mask,
             strict: true,
-            fresh: Fresh::Stale,
         }
     }
     /// As [`strict`](Epoch::strict), but an infeasible assignment becomes a
@@ -128,42 +113,7 @@ impl<'a> Epoch<'a> {
     /// not pending or has been assigned).
     pub fn view(&mut self, robot: usize) -> (&Sim, &[bool]) {
         self.sim.action_mask(robot, self.mask);
-        self.fresh = if self.sim.awaits(robot) {
-            Fresh::All
-        } else {
-            Fresh::Stale
-        };
         (self.sim, self.mask)
-    }
-    /// The simulator and the mask of a robot that awaits with only machine
-    /// `j`'s row written (the rest of it is left as it was: read row `j`
-    /// only): what [`view`](Epoch::view) writes there, for a rule that has
-    /// chosen the machine. `None` when no robot awaits.
-    pub(crate) fn view_row(&mut self, j: usize) -> Option<(&Sim, &[bool])> {
-        if self.sim.waiting_robots() == 0 {
-            self.fresh = Fresh::Stale;
-            return None;
-        }
-        let lp1 = self.sim.line().n_products() + 1;
-        let (start, end) = (j * lp1, (j + 1) * lp1);
-        self.sim.mask_row(j, &mut self.mask[start..end]);
-        self.fresh = Fresh::Row(start, end);
-        Some((self.sim, self.mask))
-    }
-    /// The flag of `action` in the mask when it holds for this state and
-    /// for `robot` (the wait's is known without a mask for a robot that
-    /// awaits); forgets the mask either way (an assignment follows).
-    fn fresh_flag(&mut self, robot: usize, action: usize) -> Option<bool> {
-        let known = match std::mem::replace(&mut self.fresh, Fresh::Stale) {
-            // No mask, but a robot that awaits may always wait.
-            Fresh::Stale => {
-                let wait = action + 1 == self.sim.line().n_actions();
-                return (wait && self.sim.awaits(robot)).then_some(true);
-            }
-            Fresh::All => true,
-            Fresh::Row(start, end) => (start..end).contains(&action),
-        };
-        (known && self.sim.awaits(robot)).then(|| self.mask.get(action).copied().unwrap_or(false))
     }
     /// Whether `robot` is pending and not yet assigned.
     pub fn awaits(&self, robot: usize) -> bool {
@@ -172,9 +122,13 @@ impl<'a> Epoch<'a> {
     /// Assign `action` to `robot`; returns the action applied (a wait in
     /// place of an infeasible action when lenient).
     pub fn assign(&mut self, robot: usize, action: usize) -> Result<usize> {
-        // A flag the last view set, for a robot that awaits, is the check
-        // (the mask is the same for every robot that awaits).
-        let flag = self.fresh_flag(robot, action);
+        // For a robot that awaits, the action's flag in its mask (the same
+        // for every robot that awaits) is the check, read off the state
+        // for this one action.
+        let flag = self
+            .sim
+            .awaits(robot)
+            .then(|| self.sim.awaiting_flag(action));
         if self.strict {
             // A feasible action is applied; anything else goes through the
             // simulator's check, which names what is wrong.
@@ -307,24 +261,19 @@ mod tests {
         }
     }
 
-    /// A row view vouches only for its own row: with every other flag of
-    /// the scratch mask left set (stale), an assignment of any action, by
-    /// any robot, strict or lenient, is what the simulator's check gives.
+    /// The scratch mask is never taken as the check: with every flag of it
+    /// set (stale), an assignment of any action, by any robot, strict or
+    /// lenient, is what the simulator's check gives.
     #[test]
-    fn a_row_view_vouches_only_for_its_row() {
+    fn a_stale_mask_vouches_for_nothing() {
         let sim = two_pending();
         let n_a = sim.line().n_actions();
         for strict in [true, false] {
-            for j in 0..sim.line().n_machines() {
-                for robot in 0..3 {
-                    for a in 0..n_a + 1 {
-                        let mut mask = vec![true; n_a];
-                        let look = |e: &mut Epoch<'_>| {
-                            assert!(e.view_row(j).is_some(), "robots await");
-                        };
-                        let at = format!("strict {strict}, row {j}");
-                        assert_checked(&sim, strict, &mut mask, look, (robot, a), &at);
-                    }
+            for robot in 0..3 {
+                for a in 0..n_a + 1 {
+                    let mut mask = vec![true; n_a];
+                    let at = format!("strict {strict}, stale mask");
+                    assert_checked(&sim, strict, &mut mask, |_| {}, (robot, a), &at);
                 }
             }
         }

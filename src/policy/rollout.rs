@@ -415,14 +415,28 @@ impl Rollout {
             }
             None => self.work.insert(Box::new(from.clone())),
         };
-        play_out(c, &mut self.base, &mut self.mask, self.horizon_s, robot, action)
+        play_out(
+            c,
+            &mut self.base,
+            &mut self.mask,
+            self.horizon_s,
+            robot,
+            action,
+        )
     }
 
     /// [`score`](Rollout::score), played on future `f` itself, which is
     /// spent: the last look-ahead of the decision on it needs no copy.
     fn score_spending(&mut self, robot: usize, action: usize, f: usize) -> f64 {
         let c = &mut self.futures_at[f];
-        play_out(c, &mut self.base, &mut self.mask, self.horizon_s, robot, action)
+        play_out(
+            c,
+            &mut self.base,
+            &mut self.mask,
+            self.horizon_s,
+            robot,
+            action,
+        )
     }
 }
 

@@ -181,17 +181,38 @@ fn candidate_machines<S: RuleInput + ?Sized>(sim: &S) -> u64 {
 
 /// Best task on machine `j` under the backlog rule, if any is feasible.
 fn best_on_machine<S: RuleInput + ?Sized>(sim: &S, j: usize, mask: &[bool]) -> Option<usize> {
+    let lp1 = sim.line().n_products() + 1;
+    // The row as a slice: one bounds check, not one per type.
+    let row = &mask[j * lp1..(j + 1) * lp1];
+    best_task_by(sim, j, |k| row[k])
+}
+
+/// [`best_on_machine`] for a machine with a task on the simulator, its row
+/// of the mask of a robot that awaits read off the state
+/// ([`Sim::task_flag`]) instead of a mask.
+fn best_task_on(sim: &Sim, j: usize) -> Option<usize> {
+    debug_assert_eq!(sim.task_machines() >> j & 1, 1);
+    best_task_by(sim, j, |k| sim.task_flag(j, k))
+}
+
+/// Best task on machine `j` under the backlog rule given its row's flags
+/// (`flag(k)`: `k < L` loads type `k`, `k = L` unloads).
+#[inline(always)]
+fn best_task_by<S: RuleInput + ?Sized>(
+    sim: &S,
+    j: usize,
+    flag: impl Fn(usize) -> bool,
+) -> Option<usize> {
     let line = sim.line();
     let n_l = line.n_products();
     let base = j * (n_l + 1);
     let ps = sim.plant();
-    // The row and the per-type arrays as slices of `n_l`: one bounds check
-    // each, not one per type.
-    let row = &mask[base..base + n_l + 1];
+    // The per-type arrays as slices of `n_l`: one bounds check each, not
+    // one per type.
     let (demand, produced) = (&ps.demand[..n_l], &ps.produced[..n_l]);
     let mut best: Option<(f64, usize)> = None;
     for l in 0..n_l {
-        if !row[l] {
+        if !flag(l) {
             continue;
         }
         let mut key = demand[l] - produced[l];
@@ -202,7 +223,7 @@ fn best_on_machine<S: RuleInput + ?Sized>(sim: &S, j: usize, mask: &[bool]) -> O
             best = Some((key, base + l));
         }
     }
-    best.map(|(_, a)| a).or(row[n_l].then_some(base + n_l))
+    best.map(|(_, a)| a).or(flag(n_l).then_some(base + n_l))
 }
 
 /// The next assignment of a workcenter-initiated rule on the state `sim`
@@ -335,9 +356,10 @@ impl Policy for Rule {
 
 /// The epoch of a nearest-robot rule on the simulator: what
 /// [`workcenter_pick`] assigns, one assignment after another, without
-/// building the whole mask for each. Every machine with a task has a flag
-/// set in its row (`Sim::mask_row`), so the machine is the first by the
-/// rule's key among [`RuleInput::task_machines`] and only its row is read.
+/// building a mask: every machine with a task has a flag set in its row
+/// (`Sim::task_flag`), so the machine is the first by the rule's key among
+/// [`RuleInput::task_machines`], and only its row's flags are read, off the
+/// state.
 fn nearest_robot_epoch(kind: RuleKind, epoch: &mut Epoch<'_>) -> Result<()> {
     let bottleneck_first = kind == RuleKind::BottleneckNearestRobot;
     loop {
@@ -363,12 +385,11 @@ fn nearest_robot_epoch(kind: RuleKind, epoch: &mut Epoch<'_>) -> Result<()> {
         let Some((_, j)) = best else {
             return Ok(());
         };
-        let Some((sim, mask)) = epoch.view_row(j) else {
+        if sim.waiting_robots() == 0 {
             return Ok(());
-        };
-        let lp1 = sim.line().n_products() + 1;
-        debug_assert!(any_allowed(&mask[j * lp1..(j + 1) * lp1]));
-        let Some(a) = best_on_machine(sim, j, mask) else {
+        }
+        let Some(a) = best_task_on(sim, j) else {
+            debug_assert!(false, "a machine with a task has a flag set");
             return Ok(());
         };
         // The nearest robot that awaits, ties to the lower index.
@@ -395,7 +416,8 @@ impl Rule {
     /// what [`decide_in_robot_order`] assigns, each pending robot in robot
     /// order on the state the robots before it left, without building the
     /// whole mask for each. The machine is chosen among the task machines
-    /// (each has a flag set in its row) and only its row is written.
+    /// (each has a flag set in its row) and only its row's flags are read,
+    /// off the state (`Sim::task_flag`).
     fn vehicle_epoch(&mut self, epoch: &mut Epoch<'_>) -> Result<()> {
         let wait = epoch.sim().line().n_actions() - 1;
         for k in 0..epoch.sim().pending().len() {
@@ -408,14 +430,10 @@ impl Rule {
                 continue;
             }
             let a = match self.vehicle_machine(epoch.sim(), r, None) {
-                Some(j) => match epoch.view_row(j) {
-                    Some((sim, mask)) => {
-                        let lp1 = sim.line().n_products() + 1;
-                        debug_assert!(any_allowed(&mask[j * lp1..(j + 1) * lp1]));
-                        best_on_machine(sim, j, mask).unwrap_or(wait)
-                    }
-                    None => wait,
-                },
+                Some(j) => best_task_on(epoch.sim(), j).unwrap_or_else(|| {
+                    debug_assert!(false, "a machine with a task has a flag set");
+                    wait
+                }),
                 None => wait,
             };
             epoch.assign(r, a)?;
@@ -456,7 +474,7 @@ impl Rule {
     /// the first by the rule's key among the candidate machines whose row
     /// of `mask` has a flag set. With no mask, every candidate counts: the
     /// simulator's task machines, each of which has a flag set in its row
-    /// (`Sim::mask_row`), so the rows need not be written to be read.
+    /// (`Sim::task_flag`), so no row need be read.
     fn vehicle_machine<S: RuleInput + ?Sized>(
         &mut self,
         sim: &S,

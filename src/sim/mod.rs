@@ -884,15 +884,35 @@ impl Sim {
         unload[0] = self.ms[j].finished == 1;
     }
 
-    /// Write machine `j`'s row of the mask of a robot that awaits into
-    /// `row` (length `L + 1`): what [`action_mask`](Sim::action_mask)
-    /// writes there (no flag for a machine without a task).
-    pub(crate) fn mask_row(&self, j: usize, row: &mut [bool]) {
+    /// `action`'s flag in the mask of a robot that awaits
+    /// ([`action_mask`](Sim::action_mask)), read off the state for this
+    /// one action: the wait always, a task only on a machine with a task
+    /// ([`task_machines`](Sim::task_machines)) and as [`task_flag`](Sim::task_flag)
+    /// says; `false` for an index out of range.
+    pub(crate) fn awaiting_flag(&self, action: usize) -> bool {
         debug_assert_eq!(self.dirty, 0);
-        if self.task_bits >> j & 1 == 1 {
-            self.write_task_row(j, row);
+        let line = &*self.line;
+        let wait = line.n_actions() - 1;
+        if action >= wait {
+            return action == wait;
+        }
+        let lp1 = line.n_products() + 1;
+        let j = action / lp1;
+        self.task_bits >> j & 1 == 1 && self.task_flag(j, action % lp1)
+    }
+
+    /// Flag `k` of machine `j`'s row of the mask of a robot that awaits,
+    /// for a machine with a task: what [`write_task_row`](Sim::write_task_row)
+    /// writes at `k` (type `k` can load: routed through the machine and, past
+    /// the first, an unclaimed part upstream; `k = L`: the unload, when it
+    /// holds a finished part).
+    #[inline]
+    pub(crate) fn task_flag(&self, j: usize, k: usize) -> bool {
+        let n_l = self.line.n_products();
+        if k == n_l {
+            self.ms[j].finished == 1
         } else {
-            row.fill(false);
+            self.routes[j * n_l + k] && (j == 0 || self.buf_parts[(j - 1) * n_l + k] > 0)
         }
     }
 
@@ -1691,8 +1711,9 @@ mod tests {
         }
     }
 
-    /// The mask from the task flags is the full check's
-    /// (`env::action_mask` on the plant state), for every pending robot
+    /// The mask from the task flags, and each action's flag read off the
+    /// state, are the full check's (`env::action_mask` on the plant state),
+    /// for every pending robot
     /// at every epoch of whole shifts on every example line, with the
     /// invariants checked after every action, on copies and resampled
     /// futures too.
@@ -1727,6 +1748,15 @@ mod tests {
                     // The mask from the task flags is the full check's.
                     env::action_mask(&line, &sim.plant_state(), r, &mut want);
                     assert_eq!(mask, want, "{file:?} step {step} robot {r}");
+                    // And so is each action's flag read off the state (one
+                    // index past the end included).
+                    let flags: Vec<bool> = (0..=mask.len()).map(|a| sim.awaiting_flag(a)).collect();
+                    assert_eq!(
+                        flags[..mask.len()],
+                        want[..],
+                        "{file:?} step {step} robot {r}"
+                    );
+                    assert!(!flags[mask.len()], "{file:?} step {step}: past the end");
                     // Rotate through the feasible actions (waits included).
                     let ok: Vec<usize> = (0..mask.len()).filter(|&a| mask[a]).collect();
                     sim.act(r, ok[(step as usize + k) % ok.len()]).unwrap();
