@@ -119,6 +119,17 @@ impl<'a> Epoch<'a> {
     pub fn awaits(&self, robot: usize) -> bool {
         self.sim.awaits(robot)
     }
+    /// Assign `action` to `robot`, an action the caller read as feasible
+    /// for a robot that awaits off the state ([`Sim::task_flag`]: a task
+    /// on a machine with a task whose flag is set, or the wait), so that it
+    /// is not checked again; `robot` awaits. Returns `action`. For the
+    /// rules that decide on the simulator.
+    pub(crate) fn assign_feasible(&mut self, robot: usize, action: usize) -> usize {
+        debug_assert!(self.sim.awaits(robot));
+        debug_assert!(self.sim.awaiting_flag(action));
+        self.sim.act_masked(robot, action, true)
+    }
+
     /// Assign `action` to `robot`; returns the action applied (a wait in
     /// place of an infeasible action when lenient).
     pub fn assign(&mut self, robot: usize, action: usize) -> Result<usize> {

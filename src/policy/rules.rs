@@ -407,7 +407,9 @@ fn nearest_robot_epoch(kind: RuleKind, epoch: &mut Epoch<'_>) -> Result<()> {
         let Some((_, r)) = nearest else {
             return Ok(());
         };
-        epoch.assign(r, a)?;
+        // Read off the state as feasible (`best_task_on`), for a robot that
+        // awaits.
+        epoch.assign_feasible(r, a);
     }
 }
 
@@ -436,7 +438,9 @@ impl Rule {
                 }),
                 None => wait,
             };
-            epoch.assign(r, a)?;
+            // Read off the state as feasible (`best_task_on`; the wait
+            // always is), for a robot that awaits.
+            epoch.assign_feasible(r, a);
         }
         Ok(())
     }
