@@ -181,10 +181,10 @@ fn candidate_machines<S: RuleInput + ?Sized>(sim: &S) -> u64 {
 
 /// Best task on machine `j` under the backlog rule, if any is feasible.
 fn best_on_machine<S: RuleInput + ?Sized>(sim: &S, j: usize, mask: &[bool]) -> Option<usize> {
-    let lp1 = sim.line().n_products() + 1;
+    let n_l = sim.line().n_products();
     // The row as a slice: one bounds check, not one per type.
-    let row = &mask[j * lp1..(j + 1) * lp1];
-    best_task_by(sim, j, |k| row[k])
+    let row = &mask[j * (n_l + 1)..(j + 1) * (n_l + 1)];
+    best_task_by(sim, j, |l| row[l], row[n_l])
 }
 
 /// [`best_on_machine`] for a machine with a task on the simulator, its row
@@ -192,16 +192,22 @@ fn best_on_machine<S: RuleInput + ?Sized>(sim: &S, j: usize, mask: &[bool]) -> O
 /// ([`Sim::task_flag`]) instead of a mask.
 fn best_task_on(sim: &Sim, j: usize) -> Option<usize> {
     debug_assert_eq!(sim.task_machines() >> j & 1, 1);
-    best_task_by(sim, j, |k| sim.task_flag(j, k))
+    let (routes, parts, unload) = sim.task_row(j);
+    if parts.is_empty() {
+        best_task_by(sim, j, |l| routes[l], unload)
+    } else {
+        best_task_by(sim, j, |l| routes[l] && parts[l] > 0, unload)
+    }
 }
 
 /// Best task on machine `j` under the backlog rule given its row's flags
-/// (`flag(k)`: `k < L` loads type `k`, `k = L` unloads).
+/// (`load(l)`: type `l < L` can load; `unload`).
 #[inline(always)]
 fn best_task_by<S: RuleInput + ?Sized>(
     sim: &S,
     j: usize,
-    flag: impl Fn(usize) -> bool,
+    load: impl Fn(usize) -> bool,
+    unload: bool,
 ) -> Option<usize> {
     let line = sim.line();
     let n_l = line.n_products();
@@ -212,7 +218,7 @@ fn best_task_by<S: RuleInput + ?Sized>(
     let (demand, produced) = (&ps.demand[..n_l], &ps.produced[..n_l]);
     let mut best: Option<(f64, usize)> = None;
     for l in 0..n_l {
-        if !flag(l) {
+        if !load(l) {
             continue;
         }
         let mut key = demand[l] - produced[l];
@@ -223,7 +229,7 @@ fn best_task_by<S: RuleInput + ?Sized>(
             best = Some((key, base + l));
         }
     }
-    best.map(|(_, a)| a).or(flag(n_l).then_some(base + n_l))
+    best.map(|(_, a)| a).or(unload.then_some(base + n_l))
 }
 
 /// The next assignment of a workcenter-initiated rule on the state `sim`

@@ -916,6 +916,26 @@ impl Sim {
         }
     }
 
+    /// What machine `j`'s row of the mask of a robot that awaits is read
+    /// from, for a machine with a task ([`task_flag`](Sim::task_flag) reads
+    /// one flag of it): per type whether it is routed through the machine
+    /// and (past the first machine; empty at the first) the unclaimed parts
+    /// in the buffer before it, both of length `L`; and whether it holds a
+    /// finished part.
+    #[inline(always)]
+    pub(crate) fn task_row(&self, j: usize) -> (&[bool], &[u32], bool) {
+        let n_l = self.line.n_products();
+        let parts = match j {
+            0 => &[][..],
+            _ => &self.buf_parts[(j - 1) * n_l..j * n_l],
+        };
+        (
+            &self.routes[j * n_l..(j + 1) * n_l],
+            parts,
+            self.ms[j].finished == 1,
+        )
+    }
+
     // ----- acting -----
 
     /// Apply `action` for `robot` (strict): an infeasible action is an error
