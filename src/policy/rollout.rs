@@ -456,12 +456,13 @@ fn play_out(
         return f64::NEG_INFINITY;
     }
     // The base rule never proposes an infeasible task.
+    // Only the end state is scored: no epoch's reward is computed.
     let _ = rule.decide_epoch(&mut Epoch::lenient(c, mask));
-    c.advance();
+    c.advance_lookahead();
     let end = c.time_s() + horizon_s;
     while !c.done() && c.time_s() < end {
         let _ = rule.decide_epoch(&mut Epoch::lenient(c, mask));
-        c.advance();
+        c.advance_lookahead();
     }
     satisfied(c) - 0.01 * c.ppl()
 }

@@ -1129,6 +1129,20 @@ impl Sim {
         }
     }
 
+    /// [`advance`](Sim::advance) for a look-ahead that reads only the
+    /// state it ends in (the planner's): no epoch's reward is computed. The
+    /// episode's total reward and every later epoch's reward become NaN
+    /// until a [`reset`](Sim::reset) or [`copy_from`](Sim::copy_from).
+    pub(crate) fn advance_lookahead(&mut self) {
+        if self.done {
+            return;
+        }
+        self.run_events_dispatch(true);
+        self.total_reward = f64::NAN;
+        self.d_sc_at_epoch = f64::NAN;
+        self.open_epoch();
+    }
+
     /// Let events happen until the state, after every event at the current
     /// time, is a decision epoch, or the shift ends. With `at_least_one`,
     /// the current state does not count (the robots have just been asked).
@@ -1802,6 +1816,56 @@ mod tests {
 
     /// A copy into a simulator of another line is that simulator's clone,
     /// with the line's own constants (which a copy within one line skips).
+    /// A look-ahead's advance reaches the states `advance` reaches, with no
+    /// reward: at every epoch of a shift the plant state, the time and the
+    /// epoch match; the rewards are NaN until a copy puts them back.
+    #[test]
+    fn a_lookahead_advance_is_advance_without_the_reward() {
+        let path = concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/examples/lines/paper-case-study.yaml"
+        );
+        let mut line = crate::config::load_line(Path::new(path)).unwrap();
+        line.horizon_s = 2.0 * 3600.0;
+        let line = Arc::new(line);
+        let mut sim = Sim::new(line.clone(), 5);
+        let mut look = sim.clone();
+        let mut mask = vec![false; line.n_actions()];
+        let mut epochs = 0;
+        while !sim.done() {
+            // Both take the same feasible actions, waits included.
+            for k in 0..sim.pending().len() {
+                let r = sim.pending()[k] as usize;
+                sim.action_mask(r, &mut mask);
+                let ok: Vec<usize> = (0..mask.len()).filter(|&a| mask[a]).collect();
+                let a = ok[(epochs + k) % ok.len()];
+                sim.act(r, a).unwrap();
+                look.act(r, a).unwrap();
+            }
+            sim.advance();
+            look.advance_lookahead();
+            epochs += 1;
+            let at = format!("epoch {epochs}");
+            assert_eq!(
+                format!("{:?}", look.plant_state()),
+                format!("{:?}", sim.plant_state()),
+                "{at}"
+            );
+            assert_eq!(look.time_s().to_bits(), sim.time_s().to_bits(), "{at}");
+            assert_eq!((look.pending(), look.done()), (sim.pending(), sim.done()));
+            assert!(look.total_reward().is_nan(), "{at}");
+            look.check_invariants().unwrap();
+        }
+        assert!(epochs > 100, "only {epochs} epochs");
+        let (want, mut got) = (sim.metrics_without_bound(), look.metrics_without_bound());
+        assert!(got.reward.is_nan());
+        got.reward = want.reward;
+        // Compared as text: the bound is NaN in both (not computed).
+        assert_eq!(format!("{got:?}"), format!("{want:?}"));
+        look.copy_from(&sim);
+        assert_eq!(look.total_reward().to_bits(), sim.total_reward().to_bits());
+    }
+
     #[test]
     fn a_copy_from_another_line_runs_as_a_clone() {
         let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/examples/lines/");
