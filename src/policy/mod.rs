@@ -29,6 +29,7 @@ pub mod reported;
 pub mod rollout;
 pub mod rules;
 
+use crate::env::Action;
 use crate::error::Result;
 use crate::sim::Sim;
 
@@ -120,14 +121,13 @@ impl<'a> Epoch<'a> {
         self.sim.awaits(robot)
     }
     /// Assign `action` to `robot`, an action the caller read as feasible
-    /// for a robot that awaits off the state ([`Sim::task_flag`]: a task
-    /// on a machine with a task whose flag is set, or the wait), so that it
-    /// is not checked again; `robot` awaits. Returns `action`. For the
-    /// rules that decide on the simulator.
-    pub(crate) fn assign_feasible(&mut self, robot: usize, action: usize) -> usize {
-        debug_assert!(self.sim.awaits(robot));
-        debug_assert!(self.sim.awaiting_flag(action));
-        self.sim.act_masked(robot, action, true)
+    /// for a robot that awaits off the state ([`Sim::task_row`]: a task on
+    /// a machine with a task whose flag is set, or the wait), so that it is
+    /// not checked again; `robot` awaits. For the rules that decide on the
+    /// simulator.
+    pub(crate) fn assign_feasible(&mut self, robot: usize, action: Action) {
+        debug_assert!(self.sim.awaiting_flag(action.encode(self.sim.line())));
+        self.sim.act_feasible(robot, action);
     }
 
     /// Assign `action` to `robot`; returns the action applied (a wait in

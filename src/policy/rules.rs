@@ -18,7 +18,7 @@
 //! shortest. The task on the machine is chosen as above.
 
 use super::{decide_from_epoch, decide_in_robot_order, Epoch, Policy};
-use crate::env::PlantState;
+use crate::env::{Action, PlantState};
 use crate::error::Result;
 use crate::line::{Dest, Line};
 use crate::props;
@@ -190,14 +190,21 @@ fn best_on_machine<S: RuleInput + ?Sized>(sim: &S, j: usize, mask: &[bool]) -> O
 /// [`best_on_machine`] for a machine with a task on the simulator, its row
 /// of the mask of a robot that awaits read off the state
 /// ([`Sim::task_flag`]) instead of a mask.
-fn best_task_on(sim: &Sim, j: usize) -> Option<usize> {
+/// The task as an [`Action`].
+fn best_task_on(sim: &Sim, j: usize) -> Option<Action> {
     debug_assert_eq!(sim.task_machines() >> j & 1, 1);
     let (routes, parts, unload) = sim.task_row(j);
-    if parts.is_empty() {
+    let a = if parts.is_empty() {
         best_task_by(sim, j, |l| routes[l], unload)
     } else {
         best_task_by(sim, j, |l| routes[l] && parts[l] > 0, unload)
-    }
+    }?;
+    // The row's index `k` of the action: a load of type `k`, or the unload.
+    let k = a - j * (routes.len() + 1);
+    Some(Action::Task {
+        machine: j,
+        load: (k < routes.len()).then_some(k),
+    })
 }
 
 /// Best task on machine `j` under the backlog rule given its row's flags
@@ -427,7 +434,6 @@ impl Rule {
     /// (each has a flag set in its row) and only its row's flags are read,
     /// off the state (`Sim::task_flag`).
     fn vehicle_epoch(&mut self, epoch: &mut Epoch<'_>) -> Result<()> {
-        let wait = epoch.sim().line().n_actions() - 1;
         for k in 0..epoch.sim().pending().len() {
             let r = epoch.sim().pending()[k] as usize;
             if !epoch.awaits(r) {
@@ -440,9 +446,9 @@ impl Rule {
             let a = match self.vehicle_machine(epoch.sim(), r, None) {
                 Some(j) => best_task_on(epoch.sim(), j).unwrap_or_else(|| {
                     debug_assert!(false, "a machine with a task has a flag set");
-                    wait
+                    Action::Wait
                 }),
-                None => wait,
+                None => Action::Wait,
             };
             // Read off the state as feasible (`best_task_on`; the wait
             // always is), for a robot that awaits.

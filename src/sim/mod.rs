@@ -1023,6 +1023,15 @@ impl Sim {
         }
     }
 
+    /// Apply `a` for `robot`, an action its caller read as feasible for a
+    /// robot that awaits off the state ([`task_row`](Sim::task_row)), with
+    /// neither a check (but in debug builds) nor an index to decode.
+    pub(crate) fn act_feasible(&mut self, robot: usize, a: Action) {
+        debug_assert!(!self.done && self.awaits(robot));
+        debug_assert!(env::infeasibility(&self.line, &self.plant_state(), robot, a).is_none());
+        self.apply_dispatch(robot, a);
+    }
+
     /// [`apply`](Sim::apply), recording or not: the one branch on the
     /// recorder per decision; below it the code is compiled twice, and the
     /// copy without a trace has no trace code at all.
