@@ -1472,7 +1472,13 @@ impl Sim {
 
     fn op_end_at<const T: bool>(&mut self, j: usize) {
         self.times[j] = INF;
-        self.dirty |= 1 << j;
+        // Marked for a refresh where its status or readiness may change: a
+        // load's end starts the processing at once (the machine is up: a
+        // down machine's operation has no end time), busy and not ready
+        // before and after.
+        if self.mach[j].op != Op::Loading {
+            self.dirty |= 1 << j;
+        }
         match self.mach[j].op {
             Op::Processing => {
                 self.note::<T>(|s| TraceKind::ProcessingEnd {
