@@ -1473,10 +1473,15 @@ impl Sim {
     fn op_end_at<const T: bool>(&mut self, j: usize) {
         self.times[j] = INF;
         // Marked for a refresh where its status or readiness may change: a
-        // load's end starts the processing at once (the machine is up: a
-        // down machine's operation has no end time), busy and not ready
-        // before and after.
-        if self.mach[j].op != Op::Loading {
+        // load's end starts the processing at once, and an unload's end the
+        // task's load, on a machine that is up (a down machine's operation
+        // has no end time), busy and not ready before and after.
+        let next_op_at_once = match self.mach[j].op {
+            Op::Loading => true,
+            Op::Unloading => self.mach[j].task_load >= 0,
+            _ => false,
+        };
+        if !next_op_at_once {
             self.dirty |= 1 << j;
         }
         match self.mach[j].op {
