@@ -1063,7 +1063,12 @@ impl Sim {
         self.ms[j].assigned = 1;
         self.mach[j].task_robot = robot as u32;
         self.mach[j].task_load = load.map_or(-1, |l| l as i32);
-        self.dirty |= 1 << j;
+        // What a refresh would find: the machine (ready and waiting, as
+        // every machine with a task) is no longer ready, and its status
+        // stays waiting while the robot travels (`begin_service` marks it
+        // for a refresh when the robot is there at once).
+        self.mach[j].was_ready = false;
+        self.task_bits &= !(1 << j);
         if self.ms[j].finished == 1 {
             if let Dest::Buffer(b) = line.dest(self.ms[j].product as usize, j) {
                 self.buf_free[b] -= 1;
