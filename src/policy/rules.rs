@@ -181,51 +181,17 @@ fn candidate_machines<S: RuleInput + ?Sized>(sim: &S) -> u64 {
 
 /// Best task on machine `j` under the backlog rule, if any is feasible.
 fn best_on_machine<S: RuleInput + ?Sized>(sim: &S, j: usize, mask: &[bool]) -> Option<usize> {
-    let n_l = sim.line().n_products();
-    // The row as a slice: one bounds check, not one per type.
-    let row = &mask[j * (n_l + 1)..(j + 1) * (n_l + 1)];
-    best_task_by(sim, j, |l| row[l], row[n_l])
-}
-
-/// [`best_on_machine`] for a machine with a task on the simulator, its row
-/// of the mask of a robot that awaits read off the state
-/// ([`Sim::task_flag`]) instead of a mask.
-/// The task as an [`Action`].
-fn best_task_on(sim: &Sim, j: usize) -> Option<Action> {
-    debug_assert_eq!(sim.task_machines() >> j & 1, 1);
-    let (routes, parts, unload) = sim.task_row(j);
-    let a = if parts.is_empty() {
-        best_task_by(sim, j, |l| routes[l], unload)
-    } else {
-        best_task_by(sim, j, |l| routes[l] && parts[l] > 0, unload)
-    }?;
-    // The row's index `k` of the action: a load of type `k`, or the unload.
-    let k = a - j * (routes.len() + 1);
-    Some(Action::Task {
-        machine: j,
-        load: (k < routes.len()).then_some(k),
-    })
-}
-
-/// Best task on machine `j` under the backlog rule given its row's flags
-/// (`load(l)`: type `l < L` can load; `unload`).
-#[inline(always)]
-fn best_task_by<S: RuleInput + ?Sized>(
-    sim: &S,
-    j: usize,
-    load: impl Fn(usize) -> bool,
-    unload: bool,
-) -> Option<usize> {
     let line = sim.line();
     let n_l = line.n_products();
     let base = j * (n_l + 1);
     let ps = sim.plant();
-    // The per-type arrays as slices of `n_l`: one bounds check each, not
-    // one per type.
+    // The row and the per-type arrays as slices of `n_l`: one bounds check
+    // each, not one per type.
+    let row = &mask[base..base + n_l + 1];
     let (demand, produced) = (&ps.demand[..n_l], &ps.produced[..n_l]);
     let mut best: Option<(f64, usize)> = None;
     for l in 0..n_l {
-        if !load(l) {
+        if !row[l] {
             continue;
         }
         let mut key = demand[l] - produced[l];
@@ -236,7 +202,45 @@ fn best_task_by<S: RuleInput + ?Sized>(
             best = Some((key, base + l));
         }
     }
-    best.map(|(_, a)| a).or(unload.then_some(base + n_l))
+    best.map(|(_, a)| a).or(row[n_l].then_some(base + n_l))
+}
+
+/// [`best_on_machine`] for a machine with a task on the simulator, its row
+/// of the mask of a robot that awaits read off the state
+/// ([`Sim::task_flag`]) instead of a mask.
+/// The task as an [`Action`].
+fn best_task_on(sim: &Sim, j: usize) -> Option<Action> {
+    debug_assert_eq!(sim.task_machines() >> j & 1, 1);
+    let (routes, parts, unload) = sim.task_row(j);
+    let n_l = routes.len();
+    // `best_on_machine`'s loop on the simulator's own arrays (the same keys
+    // in the same order: `wip(l)` is `released[l] - produced[l]`), each a
+    // slice of `L`: one bounds check each, not one per type.
+    let (demand, produced, released) = sim.type_counts();
+    let (demand, produced, released) = (&demand[..n_l], &produced[..n_l], &released[..n_l]);
+    let mut best: Option<(f64, usize)> = None;
+    for l in 0..n_l {
+        if !(routes[l] && (j == 0 || parts[l] > 0)) {
+            continue;
+        }
+        let mut key = demand[l] - produced[l];
+        if j == 0 {
+            key -= released[l] - produced[l];
+        }
+        if best.is_none_or(|(k, _)| key > k) {
+            best = Some((key, l));
+        }
+    }
+    match best {
+        Some((_, l)) => Some(Action::Task {
+            machine: j,
+            load: Some(l),
+        }),
+        None => unload.then_some(Action::Task {
+            machine: j,
+            load: None,
+        }),
+    }
 }
 
 /// The next assignment of a workcenter-initiated rule on the state `sim`

@@ -626,6 +626,12 @@ impl Sim {
     pub fn wip(&self, l: usize) -> f64 {
         self.released[l] - self.produced[l]
     }
+    /// Per type: the demand so far, the parts produced, and the parts
+    /// released into the line (initial parts included): `wip(l)` is
+    /// `released[l] - produced[l]`.
+    pub(crate) fn type_counts(&self) -> (&[f64], &[f64], &[f64]) {
+        (&self.demand, &self.produced, &self.released)
+    }
     /// Cumulative PPL (Eq. 7) so far.
     pub fn ppl(&self) -> f64 {
         self.d_sc_now() / self.ppl_unit_s
