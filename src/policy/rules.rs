@@ -507,18 +507,37 @@ impl Rule {
             self.ow.resize(line.n_machines(), 0.0);
             props::opportunity_windows(line, &sim.plant(), &mut self.ow);
         }
+        // The candidates whose row has a flag set.
+        let candidates = || {
+            let mut tasks = candidate_machines(sim);
+            std::iter::from_fn(move || {
+                while tasks != 0 {
+                    let j = tasks.trailing_zeros() as usize;
+                    tasks &= tasks - 1;
+                    if mask.is_none_or(|m| any_allowed(&m[j * lp1..(j + 1) * lp1])) {
+                        return Some(j);
+                    }
+                }
+                None
+            })
+        };
+        if self.kind == RuleKind::FcfsBacklog {
+            // Its key is the ready time alone (the tuple below with two
+            // zeros): the first least one, without the tuple's compares.
+            let mut best: Option<(f64, usize)> = None;
+            for j in candidates() {
+                let ready = sim.ready_since(j);
+                if best.is_none_or(|(k, _)| ready < k) {
+                    best = Some((ready, j));
+                }
+            }
+            return best.map(|(_, j)| j);
+        }
         let ps = sim.plant();
         let mut best: Option<((f64, f64, f64), usize)> = None;
-        let mut tasks = candidate_machines(sim);
-        while tasks != 0 {
-            let j = tasks.trailing_zeros() as usize;
-            tasks &= tasks - 1;
-            if mask.is_some_and(|m| !any_allowed(&m[j * lp1..(j + 1) * lp1])) {
-                continue;
-            }
+        for j in candidates() {
             let ready = sim.ready_since(j);
             let key = match self.kind {
-                RuleKind::FcfsBacklog => (ready, 0.0, 0.0),
                 RuleKind::Nearest => {
                     let pos = ps.robot_machine[robot] as f64;
                     ((pos - j as f64).abs(), ready, 0.0)
@@ -536,7 +555,8 @@ impl Rule {
                     };
                     (space, ready, 0.0)
                 }
-                RuleKind::Random
+                RuleKind::FcfsBacklog
+                | RuleKind::Random
                 | RuleKind::NearestRobot
                 | RuleKind::BottleneckNearestRobot
                 | RuleKind::ShortestTask => unreachable!(),
