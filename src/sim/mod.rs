@@ -258,6 +258,23 @@ pub struct Sim {
     next_slot: usize,
 }
 
+/// Machine `mc`'s status becomes `status` at time `t` (a refresh's record
+/// of a change: the time in the old status, `D_sc` for the bottleneck
+/// standing still, the time of the change); nothing when it is the same.
+#[inline(always)]
+fn set_status(mc: &mut Mach, status: MachineStatus, t: f64, bottleneck: bool, d_sc: &mut f64) {
+    let old = mc.status;
+    if status != old {
+        let dt = t - mc.status_since;
+        mc.time_in[old as usize] += dt;
+        if bottleneck && old != MachineStatus::Busy {
+            *d_sc += dt;
+        }
+        mc.status_since = t;
+        mc.status = status;
+    }
+}
+
 /// [`Sim::next_slot`] when the earliest event is not known.
 const STALE: usize = usize::MAX;
 
@@ -1308,16 +1325,7 @@ impl Sim {
             } else {
                 bits &= !(1 << j);
             }
-            let old = mc.status;
-            if status != old {
-                let dt = t - mc.status_since;
-                mc.time_in[old as usize] += dt;
-                if j == bottleneck && old != MachineStatus::Busy {
-                    *d_sc += dt;
-                }
-                mc.status_since = t;
-                mc.status = status;
-            }
+            set_status(mc, status, t, j == bottleneck, d_sc);
         }
         *task_bits = bits;
     }
@@ -1437,17 +1445,29 @@ impl Sim {
         }
     }
 
-    /// The robot is at machine `j`: unload if needed, else load.
+    /// The robot is at machine `j`: unload if needed, else load. The
+    /// machine's status is set here, as a refresh would set it: a machine
+    /// that is up becomes busy, a down one stays down; neither is ready
+    /// (assigned) before or after, so its task bit stays clear.
     fn begin_service<const T: bool>(&mut self, j: usize) {
-        self.dirty |= 1 << j;
         if self.ms[j].up == 0 {
             self.mach[j].op = Op::AwaitRepair;
-        } else if self.ms[j].finished == 1 {
+            return;
+        }
+        if self.ms[j].finished == 1 {
             let d = self.line.machines[j].unload_s;
             self.start_op::<T>(j, Op::Unloading, d);
         } else {
             self.start_load::<T>(j);
         }
+        let is_bottleneck = j == self.line.bottleneck;
+        set_status(
+            &mut self.mach[j],
+            MachineStatus::Busy,
+            self.t,
+            is_bottleneck,
+            &mut self.d_sc,
+        );
     }
 
     fn start_load<const T: bool>(&mut self, j: usize) {
