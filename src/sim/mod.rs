@@ -1022,10 +1022,12 @@ impl Sim {
     }
 
     /// As [`act_or_wait`](Sim::act_or_wait), for a caller that has read
-    /// the action's flag in a mask [`action_mask`](Sim::action_mask) wrote
-    /// for this state and for a robot that awaits (the mask is the same
-    /// for every robot that awaits): `feasible` is that flag, so the action
-    /// is not checked again. [`crate::policy::Epoch`] assigns this way.
+    /// the action's flag in the mask of a robot that awaits, for this
+    /// state (the mask is the same for every robot that awaits: what
+    /// [`action_mask`](Sim::action_mask) writes, or
+    /// [`awaiting_flag`](Sim::awaiting_flag) for the one action): `feasible`
+    /// is that flag, so the action is not checked again.
+    /// [`crate::policy::Epoch`] assigns this way.
     pub(crate) fn act_masked(&mut self, robot: usize, action: usize, feasible: bool) -> usize {
         let wait = self.line.n_actions() - 1;
         if robot >= self.line.n_robots() || self.done || !self.awaits(robot) {
@@ -1088,8 +1090,8 @@ impl Sim {
         self.mach[j].task_load = load.map_or(-1, |l| l as i32);
         // What a refresh would find: the machine (ready and waiting, as
         // every machine with a task) is no longer ready, and its status
-        // stays waiting while the robot travels (`begin_service` marks it
-        // for a refresh when the robot is there at once).
+        // stays waiting while the robot travels (`begin_service` sets it
+        // busy when the robot is there at once).
         self.mach[j].was_ready = false;
         self.task_bits &= !(1 << j);
         if self.ms[j].finished == 1 {
@@ -1447,8 +1449,9 @@ impl Sim {
 
     /// The robot is at machine `j`: unload if needed, else load. The
     /// machine's status is set here, as a refresh would set it: a machine
-    /// that is up becomes busy, a down one stays down; neither is ready
-    /// (assigned) before or after, so its task bit stays clear.
+    /// that is up becomes busy until its operation's end, later than now
+    /// (else it is marked for the refresh), a down one stays down; neither
+    /// is ready (assigned) before or after, so its task bit stays clear.
     fn begin_service<const T: bool>(&mut self, j: usize) {
         if self.ms[j].up == 0 {
             self.mach[j].op = Op::AwaitRepair;
@@ -1460,14 +1463,24 @@ impl Sim {
         } else {
             self.start_load::<T>(j);
         }
-        let is_bottleneck = j == self.line.bottleneck;
-        set_status(
-            &mut self.mach[j],
-            MachineStatus::Busy,
-            self.t,
-            is_bottleneck,
-            &mut self.d_sc,
-        );
+        if self.times[j] > self.t {
+            let is_bottleneck = j == self.line.bottleneck;
+            set_status(
+                &mut self.mach[j],
+                MachineStatus::Busy,
+                self.t,
+                is_bottleneck,
+                &mut self.d_sc,
+            );
+        } else {
+            // An operation too short to move the clock (`t + unload_s ==
+            // t`) ends at this same instant, and the machine may be back in
+            // the status it had:
+            // a refresh at the instant's end records that as no change,
+            // where setting it busy now would split the time in it in two
+            // sums (which can round otherwise).
+            self.dirty |= 1 << j;
+        }
     }
 
     fn start_load<const T: bool>(&mut self, j: usize) {
@@ -1584,12 +1597,9 @@ impl Sim {
     /// Used by the property tests; cheap enough to call after every step.
     pub fn check_invariants(&self) -> std::result::Result<(), String> {
         let line = &self.line;
-        // The scan's vector code relies on both (`earliest_avx2`).
-        if let Some(k) = self
-            .times
-            .iter()
-            .position(|t| t.is_nan() || t.is_sign_negative())
-        {
+        // Event times are the clock plus a duration or a draw, never NaN
+        // nor below zero.
+        if let Some(k) = self.times.iter().position(|t| t.is_nan() || *t < 0.0) {
             return Err(format!("event slot {k} holds {:?}", self.times[k]));
         }
         if self.next_slot != STALE {
@@ -1721,9 +1731,9 @@ impl Sim {
     }
 }
 
-/// The earliest of `times` (whole [`LANES`], never NaN) and its first slot
-/// (ties go to the lower slot; `times.len()` when none equals it, which
-/// only `INF` everywhere can give). `LANES` independent minima over whole
+/// The earliest of `times` (whole [`LANES`]) and its first slot (ties go
+/// to the lower slot; NaN is never the earliest; `times.len()` when no
+/// slot equals it: an empty array, or NaN everywhere). `LANES` independent minima over whole
 /// lanes, so that the scan is not one chain of dependent compares and
 /// compiles to vector minima, then the first lane that holds it.
 #[inline(always)]
@@ -1744,15 +1754,16 @@ fn earliest_in(times: &[f64]) -> (f64, usize) {
     (best, times.len())
 }
 
-/// [`earliest_in`] on AVX2, the same result bit for bit for event times
-/// (never NaN, never `-0.0`: [`Sim::check_invariants`] checks both, and
-/// between such values a least one is the least whatever the order of the
-/// comparisons). The least of the lanes is taken in two steps, not four in
-/// a row, and the first slot that holds it from one bit mask over every
-/// chunk (up to 16; longer arrays take `earliest_in`), without a branch per
-/// chunk that would go whichever way the simulation went: on session 20's
-/// Zen 5, 3.7% more fcfs-backlog decisions a second than `earliest_in`
-/// compiled for AVX2, for 2% more instructions.
+/// [`earliest_in`] on AVX2: the same slot always, and the same least time
+/// but for the sign of a zero (the lanes' minima are compared in another
+/// order, and `-0.0 < 0.0` is false both ways), which nothing reads: the
+/// time is only compared, and becomes the clock only when it is later than
+/// the clock, which is never negative. The least of the lanes is taken in
+/// two steps, not four in a row, and the first slot that holds it from one
+/// bit mask over every chunk (up to 16; longer arrays take `earliest_in`),
+/// without a branch per chunk that would go whichever way the simulation
+/// went: on session 20's Zen 5, 3.7% more fcfs-backlog decisions a second
+/// than `earliest_in` compiled for AVX2, for 2% more instructions.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 fn earliest_avx2(times: &[f64]) -> (f64, usize) {
@@ -1764,8 +1775,9 @@ fn earliest_avx2(times: &[f64]) -> (f64, usize) {
     let p = times.as_ptr();
     // SAFETY: every load reads one whole chunk of `times`.
     unsafe {
-        let mut m = _mm256_loadu_pd(p);
-        for i in 1..chunks {
+        // `min(c, m)` is `c < m ? c : m`, per lane as in `earliest_in`.
+        let mut m = _mm256_set1_pd(INF);
+        for i in 0..chunks {
             m = _mm256_min_pd(_mm256_loadu_pd(p.add(i * LANES)), m);
         }
         // The least of the four lanes into every lane, in two steps.
@@ -1776,7 +1788,12 @@ fn earliest_avx2(times: &[f64]) -> (f64, usize) {
             let eq = _mm256_cmp_pd::<_CMP_EQ_OQ>(_mm256_loadu_pd(p.add(i * LANES)), m);
             hits |= (_mm256_movemask_pd(eq) as u64) << (i * LANES);
         }
-        (_mm256_cvtsd_f64(m), hits.trailing_zeros() as usize)
+        let k = if hits == 0 {
+            times.len()
+        } else {
+            hits.trailing_zeros() as usize
+        };
+        (_mm256_cvtsd_f64(m), k)
     }
 }
 
@@ -1801,19 +1818,21 @@ mod tests {
 
     /// The earliest event's scan gives what a plain scan gives (the least
     /// time, bit for bit, at its first slot) with the vector code of every
-    /// width this CPU runs, on arrays with ties, zeros, `INF` padding and
-    /// the minimum anywhere, of up to 25 chunks (past the 16 the AVX2 code
-    /// takes itself).
+    /// width this CPU runs, on arrays with ties, zeros, `INF` padding, NaN
+    /// and the minimum anywhere, of up to 25 chunks (past the 16 the AVX2
+    /// code takes itself).
     #[test]
     fn the_earliest_slot_is_the_first_least_time() {
         let mut rng = ChaCha8Rng::seed_from_u64(3);
         for len in (0..=100).step_by(LANES) {
             for trial in 0..200 {
                 let mut times: Vec<f64> = (0..len)
-                    .map(|_| match rng.random_range(0..6) {
+                    .map(|_| match rng.random_range(0..7) {
                         0 => INF,
                         1 => 0.0,
                         2 => 7.5,
+                        // Never an event time, but never the earliest either.
+                        3 if trial % 2 == 0 => f64::NAN,
                         _ => rng.random_range(0.0..100.0),
                     })
                     .collect();
@@ -1901,10 +1920,8 @@ mod tests {
         }
     }
 
-    /// A copy into a simulator of another line is that simulator's clone,
-    /// with the line's own constants (which a copy within one line skips).
-    /// The invariants refuse an event time the scan's vector code cannot
-    /// take: NaN, or a negative one (`-0.0` included).
+    /// The invariants refuse an event time that is NaN or below zero (a
+    /// draw of zero may give `-0.0`, which they take).
     #[test]
     fn an_event_time_is_never_nan_or_negative() {
         let path = concat!(
@@ -1914,13 +1931,86 @@ mod tests {
         let line = Arc::new(crate::config::load_line(Path::new(path)).unwrap());
         let sim = Sim::new(line, 1);
         sim.check_invariants().unwrap();
-        for bad in [f64::NAN, -0.0, -1.0] {
+        for bad in [f64::NAN, -1.0, -f64::MIN_POSITIVE] {
             let mut s = sim.clone();
             let k = s.times.len() - 1;
             s.times[k] = bad;
             let e = s.check_invariants().unwrap_err();
             assert!(e.contains(&format!("event slot {k}")), "{e}");
         }
+        let mut s = sim.clone();
+        let k = s.times.len() - 1;
+        s.times[k] = -0.0;
+        s.next_slot = STALE;
+        s.check_invariants().unwrap();
+    }
+
+    /// A machine's status is recorded as changed only when a refresh finds
+    /// it changed, however many times it changed within the instant: each
+    /// machine's `status_since` is the time of its last status event in
+    /// the trace (which the refresh writes), on a line whose first machine
+    /// unloads in a time too short to move the clock (an unload-only task
+    /// there leaves it waiting, as it was when the robot arrived, within
+    /// the instant), every task tried in turn.
+    #[test]
+    fn a_status_changes_only_where_a_refresh_sees_it_changed() {
+        let line = crate::config::parse_line(
+            "name: instant-unload\nhorizon_h: 4\ntravel_s: 5\n\
+             robots: {count: 2, start: [S2, S3]}\n\
+             machines:\n\
+             - {name: S1, processing_s: 50, load_s: 10, unload_s: 1e-300, mtbf_min: 30, mttr_min: 3}\n\
+             - {name: S2, processing_s: 40, load_s: 10, unload_s: 1e-300}\n\
+             - {name: S3, processing_s: 45, load_s: 10, unload_s: 5}\n\
+             buffers: [{capacity: 3}, {capacity: 3}]\n\
+             products: [{name: P1, route: [S1, S2, S3]}, {name: P2, route: [S1, S3]}]\n\
+             demand: {process: poisson, rate_per_h: 60, mix: [0.5, 0.5]}\n",
+            "test",
+        )
+        .unwrap();
+        let line = Arc::new(line);
+        let n_l = line.n_products();
+        let mut mask = vec![false; line.n_actions()];
+        let mut unload_only = 0;
+        for seed in 0..4 {
+            let mut sim = Sim::new(line.clone(), seed);
+            sim.record_trace(true);
+            let mut step = 0;
+            while !sim.done() {
+                for k in 0..sim.pending().len() {
+                    let r = sim.pending()[k] as usize;
+                    sim.action_mask(r, &mut mask);
+                    // S1's unload alone when it can, else the tasks in turn.
+                    let a = if mask[n_l] {
+                        unload_only += 1;
+                        n_l
+                    } else {
+                        let ok: Vec<usize> = (0..mask.len()).filter(|&a| mask[a]).collect();
+                        ok[(step + k) % ok.len()]
+                    };
+                    sim.act(r, a).unwrap();
+                }
+                sim.advance();
+                step += 1;
+                for j in 0..line.n_machines() {
+                    let last = sim
+                        .trace()
+                        .iter()
+                        .rev()
+                        .find_map(|e| match e.kind {
+                            TraceKind::Status { machine, .. } if machine == j => Some(e.time_s),
+                            _ => None,
+                        })
+                        .unwrap_or(0.0);
+                    let since = sim.mach[j].status_since;
+                    assert_eq!(
+                        since.to_bits(),
+                        last.to_bits(),
+                        "seed {seed} step {step} machine {j}"
+                    );
+                }
+            }
+        }
+        assert!(unload_only > 20, "only {unload_only} unload-only tasks");
     }
 
     /// A look-ahead's advance reaches the states `advance` reaches, with no
@@ -1973,6 +2063,8 @@ mod tests {
         assert_eq!(look.total_reward().to_bits(), sim.total_reward().to_bits());
     }
 
+    /// A copy into a simulator of another line is that simulator's clone,
+    /// with the line's own constants (which a copy within one line skips).
     #[test]
     fn a_copy_from_another_line_runs_as_a_clone() {
         let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/examples/lines/");
