@@ -48,8 +48,9 @@ pub struct Rollout {
     work: Option<Box<Sim>>,
     /// Per sampled future of the decision being made: the live state with
     /// that future drawn ([`Sim::resample_future`]). Every candidate's
-    /// look-ahead on the future starts from a copy of it, so a future is
-    /// drawn once per decision, not once per candidate. Reused.
+    /// look-ahead on the future starts from a copy of it but the last one,
+    /// which plays on the future itself, so a future is drawn once per
+    /// decision, not once per candidate. Reused.
     futures_at: Vec<Sim>,
 }
 
@@ -509,13 +510,30 @@ impl Policy for Rollout {
         base_scores.clear();
         scores.clear();
         scores.resize(candidates.len() * nf, 0.0);
-        for f in 0..nf {
+        if self.base.kind() == RuleKind::Random {
+            // A base that draws random numbers gives each look-ahead the
+            // next draws of its one stream: they are played in the order
+            // they always were, the base's choice on every future first,
+            // then each candidate on every future, all on copies.
+            for f in 0..nf {
+                base_scores.push(self.score(robot, base, f));
+            }
             for (i, &a) in candidates.iter().enumerate() {
                 if a != base {
-                    scores[i * nf + f] = self.score(robot, a, f);
+                    for f in 0..nf {
+                        scores[i * nf + f] = self.score(robot, a, f);
+                    }
                 }
             }
-            base_scores.push(self.score_spending(robot, base, f));
+        } else {
+            for f in 0..nf {
+                for (i, &a) in candidates.iter().enumerate() {
+                    if a != base {
+                        scores[i * nf + f] = self.score(robot, a, f);
+                    }
+                }
+                base_scores.push(self.score_spending(robot, base, f));
+            }
         }
         let mut best = (0.0, base);
         for (i, &a) in candidates.iter().enumerate() {
@@ -656,5 +674,22 @@ mod tests {
             sim.advance();
         }
         assert_eq!(decisions, 30, "the shift had fewer decisions than checked");
+    }
+
+    /// A base rule that draws random numbers takes its draws in the order
+    /// the look-aheads have always been played in (the base's choice on
+    /// every future, then each candidate on every future): the bits of a
+    /// short shift as `6933ccd` gave them, before the other bases' look-
+    /// aheads were reordered to spare a copy.
+    #[test]
+    fn a_random_base_draws_in_the_order_it_always_did() {
+        let mut line = (*short_case()).clone();
+        line.horizon_s = 0.3 * 3600.0;
+        let line = Arc::new(line);
+        let mut sim = Sim::new(line, 4);
+        let mut p = Rollout::new(RuleKind::Random, 120.0, 2);
+        crate::eval::run_episode(&mut sim, &mut p, 4, &mut Vec::new()).unwrap();
+        assert_eq!(sim.decisions(), 63);
+        assert_eq!(sim.total_reward().to_bits(), 0xc05d_8cda_a326_9e72);
     }
 }
