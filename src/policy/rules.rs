@@ -205,10 +205,9 @@ fn best_on_machine<S: RuleInput + ?Sized>(sim: &S, j: usize, mask: &[bool]) -> O
     best.map(|(_, a)| a).or(row[n_l].then_some(base + n_l))
 }
 
-/// [`best_on_machine`] for a machine with a task on the simulator, its row
-/// of the mask of a robot that awaits read off the state
-/// ([`Sim::task_flag`]) instead of a mask.
-/// The task as an [`Action`].
+/// [`best_on_machine`] for a machine with a task on the simulator, as an
+/// [`Action`]: its row of the mask of a robot that awaits read off the
+/// state ([`Sim::task_row`]) instead of a mask.
 fn best_task_on(sim: &Sim, j: usize) -> Option<Action> {
     debug_assert_eq!(sim.task_machines() >> j & 1, 1);
     let (routes, parts, unload) = sim.task_row(j);
