@@ -90,9 +90,10 @@ pub struct Epoch<'a> {
 
 impl<'a> Epoch<'a> {
     /// The epoch `sim` stands at. Strict: an infeasible assignment is an
-    /// error and changes nothing. `mask` is scratch space.
+    /// error and changes nothing. `mask` is scratch space (sized by the
+    /// first [`view`](Epoch::view): the rules that decide on the simulator
+    /// never need it).
     pub fn strict(sim: &'a mut Sim, mask: &'a mut Vec<bool>) -> Epoch<'a> {
-        mask.resize(sim.line().n_actions(), false);
         Epoch {
             sim,
             mask,
@@ -113,6 +114,7 @@ impl<'a> Epoch<'a> {
     /// The simulator and `robot`'s mask on it (wait only when the robot is
     /// not pending or has been assigned).
     pub fn view(&mut self, robot: usize) -> (&Sim, &[bool]) {
+        self.mask.resize(self.sim.line().n_actions(), false);
         self.sim.action_mask(robot, self.mask);
         (self.sim, self.mask)
     }
