@@ -1920,16 +1920,20 @@ mod tests {
         }
     }
 
-    /// The invariants refuse an event time that is NaN or below zero (a
-    /// draw of zero may give `-0.0`, which they take).
-    #[test]
-    fn an_event_time_is_never_nan_or_negative() {
+    /// The bundled case-study line.
+    fn case_study() -> Line {
         let path = concat!(
             env!("CARGO_MANIFEST_DIR"),
             "/examples/lines/paper-case-study.yaml"
         );
-        let line = Arc::new(crate::config::load_line(Path::new(path)).unwrap());
-        let sim = Sim::new(line, 1);
+        crate::config::load_line(Path::new(path)).unwrap()
+    }
+
+    /// The invariants refuse an event time that is NaN or below zero (a
+    /// draw of zero may give `-0.0`, which they take).
+    #[test]
+    fn an_event_time_is_never_nan_or_negative() {
+        let sim = Sim::new(Arc::new(case_study()), 1);
         sim.check_invariants().unwrap();
         for bad in [f64::NAN, -1.0, -f64::MIN_POSITIVE] {
             let mut s = sim.clone();
@@ -2018,11 +2022,7 @@ mod tests {
     /// epoch match; the rewards are NaN until a copy puts them back.
     #[test]
     fn a_lookahead_advance_is_advance_without_the_reward() {
-        let path = concat!(
-            env!("CARGO_MANIFEST_DIR"),
-            "/examples/lines/paper-case-study.yaml"
-        );
-        let mut line = crate::config::load_line(Path::new(path)).unwrap();
+        let mut line = case_study();
         line.horizon_s = 2.0 * 3600.0;
         let line = Arc::new(line);
         let mut sim = Sim::new(line.clone(), 5);
